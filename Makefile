@@ -1,0 +1,44 @@
+# One command each: `make test`, `make train`, `make bench`.  Each sets up
+# .venv first (once; a stamp file records it) so it works on a fresh clone.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+# An MJX step loop under XLA's CPU runtime was seen to deadlock on 2-core
+# machines with the concurrency-optimized scheduler; it is harmless elsewhere.
+export XLA_FLAGS ?= --xla_cpu_enable_concurrency_optimized_scheduler=false
+export PYTHONUNBUFFERED := 1
+
+CONFIG ?= cpu
+BATCH  ?= 64
+STEPS  ?= 50
+
+.PHONY: setup test lint format train bench clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml requirements.lock
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -c requirements.lock -e '.[dev]'
+	touch $(STAMP)
+
+test: setup
+	$(PY) -m pytest -x -q tests
+
+lint: setup
+	$(VENV)/bin/ruff check quadteam train tests bench envs
+	$(VENV)/bin/ruff format --check quadteam train tests bench envs
+
+format: setup
+	$(VENV)/bin/ruff format quadteam train tests bench envs
+	$(VENV)/bin/ruff check --fix quadteam train tests bench envs
+
+train: setup
+	$(PY) -m train.train --config $(CONFIG)
+
+bench: setup
+	$(PY) -m bench.env_bench --batch $(BATCH) --steps $(STEPS) --out bench/results/env_bench.json
+
+clean:
+	rm -rf $(VENV) .pytest_cache

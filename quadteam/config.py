@@ -1,0 +1,196 @@
+"""Scenario configuration: what the robots must do.  Typed, frozen, checked.
+
+A scenario (``envs/scenarios/<name>.toml``) sets the command, the reward
+weights, the terrain and anything else that differs from the defaults here.
+``load_scenario(name, **overrides)`` reads it and applies overrides, given
+either by a field's own name where that is unambiguous (``payload_mass=10``)
+or by its dotted path (``command.yaw_rate=(-0.2, -0.2)``).  Every value is
+checked when its dataclass is built: a bad one raises ``ValueError`` naming
+the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from pathlib import Path
+from typing import Any
+
+from quadteam.rewards import Sharpness, Weights
+from quadteam.scene import STANDING_HEIGHT, SceneConfig
+from quadteam.terrain import TerrainConfig
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "envs" / "scenarios"
+
+
+@dataclasses.dataclass(frozen=True)
+class CommandConfig:
+    """The payload's command, drawn uniformly per episode from each [low, high].
+
+    Equal bounds fix the command; a range gives the parameterized-velocity
+    policy of Section IV-C.
+    """
+
+    forward_speed: tuple[float, float] = (0.5, 1.0)
+    """Payload-frame x velocity (m/s)."""
+    lateral_speed: tuple[float, float] = (0.0, 0.0)
+    """Payload-frame y velocity (m/s)."""
+    yaw_rate: tuple[float, float] = (0.0, 0.0)
+    """Payload yaw rate (rad/s); the paper's curve motion uses -0.2."""
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            lo, hi = getattr(self, f.name)
+            if not lo <= hi:
+                raise ValueError(f"command.{f.name}=({lo}, {hi}) needs low <= high")
+
+
+@dataclasses.dataclass(frozen=True)
+class TargetConfig:
+    """Constants of the tracking targets (Eq. 3 and Table III)."""
+
+    h0: float = STANDING_HEIGHT
+    """Initial agent height above terrain (the standing pose's 0.49 m)."""
+    k_h: float = 0.1
+    """Height change per metre off the critical line (Eq. 3)."""
+    h_min: float = 0.40
+    """Lowest stable trunk height above terrain (Eq. 3)."""
+    h_max: float = 0.52
+    """Highest stable trunk height above terrain (Eq. 3)."""
+    history_length: int = 12
+    """Length of the yaw-rate and yaw histories (Appendix B: 12)."""
+
+    def __post_init__(self):
+        if not 0 < self.h_min <= self.h0 <= self.h_max:
+            raise ValueError(
+                f"h_min={self.h_min}, h0={self.h0}, h_max={self.h_max} need 0 < h_min <= h0 <= h_max"
+            )
+        if self.history_length < 1:
+            raise ValueError(f"history_length={self.history_length} must be at least 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class TerminationConfig:
+    """When an episode ends early (a fall or a dropped payload)."""
+
+    min_trunk_height: float = 0.25
+    """A robot whose trunk is lower than this above the terrain has fallen."""
+    max_trunk_tilt: float = 1.0
+    """A robot tilted more than this (rad, from upright) has fallen."""
+    max_payload_drop: float = 0.3
+    """The payload has dropped when its centre sinks this far below its resting
+    height above the terrain beneath it."""
+    max_payload_tilt: float = 0.6
+    """The payload has tipped when tilted more than this (rad, from level)."""
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            if getattr(self, f.name) <= 0:
+                raise ValueError(f"termination.{f.name}={getattr(self, f.name)} must be positive")
+
+
+@dataclasses.dataclass(frozen=True)
+class ScenarioConfig:
+    """Everything the environment needs to know."""
+
+    name: str = "straight"
+    scene: SceneConfig = SceneConfig()
+    command: CommandConfig = CommandConfig()
+    targets: TargetConfig = TargetConfig()
+    weights: Weights = Weights()
+    sharpness: Sharpness = Sharpness()
+    terrain: TerrainConfig = TerrainConfig()
+    termination: TerminationConfig = TerminationConfig()
+    episode_length: int = 400
+    """Control steps per episode before truncation (Section IV-A: 400)."""
+    action_scale: float = 0.5
+    """Desired joint position = standing pose + action_scale * action (rad)."""
+
+    def __post_init__(self):
+        if self.episode_length < 1:
+            raise ValueError(f"episode_length={self.episode_length} must be at least 1")
+        if not self.action_scale > 0:
+            raise ValueError(f"action_scale={self.action_scale} must be positive")
+        if self.terrain.zscale_max > self.scene.terrain_max_height:
+            raise ValueError(
+                f"terrain.zscale_max={self.terrain.zscale_max} exceeds "
+                f"scene.terrain_max_height={self.scene.terrain_max_height}"
+            )
+        if not all(math.isfinite(w) for w in self.weights.as_dict().values()):
+            raise ValueError(f"weights={self.weights} must be finite")
+
+
+def scenario_names() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def load_scenario(name: str, **overrides: Any) -> ScenarioConfig:
+    """Reads ``envs/scenarios/<name>.toml`` and applies ``overrides``."""
+    path = SCENARIO_DIR / f"{name}.toml"
+    if not path.exists():
+        raise ValueError(f"scenario={name!r} is unknown; known: {', '.join(scenario_names())}")
+    with path.open("rb") as f:
+        tree: dict[str, Any] = tomllib.load(f)
+    tree["name"] = name
+    for key, value in overrides.items():
+        _set_path(tree, _resolve(key), value)
+    return _build(ScenarioConfig, tree, "")
+
+
+def _leaf_paths(cls, prefix: str = "") -> dict[str, list[str]]:
+    """Leaf field name -> dotted paths where it occurs in ``cls``."""
+    out: dict[str, list[str]] = {}
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        path = f"{prefix}{f.name}"
+        sub = hints[f.name]
+        if dataclasses.is_dataclass(sub):
+            for leaf, paths in _leaf_paths(sub, path + ".").items():
+                out.setdefault(leaf, []).extend(paths)
+        else:
+            out.setdefault(f.name, []).append(path)
+    return out
+
+
+def _resolve(key: str) -> str:
+    key = key.replace("__", ".")
+    leaves = _leaf_paths(ScenarioConfig)
+    all_paths = {p for paths in leaves.values() for p in paths}
+    if key in all_paths:
+        return key
+    paths = leaves.get(key, [])
+    if len(paths) == 1:
+        return paths[0]
+    if len(paths) > 1:
+        raise ValueError(f"override {key!r} is ambiguous: name one of {', '.join(paths)}")
+    raise ValueError(f"override {key!r} names no scenario field")
+
+
+def _set_path(tree: dict, path: str, value: Any) -> None:
+    *heads, leaf = path.split(".")
+    for h in heads:
+        tree = tree.setdefault(h, {})
+    tree[leaf] = value
+
+
+def _build(cls, tree: dict, prefix: str):
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(tree) - names
+    if unknown:
+        raise ValueError(f"unknown field(s) {', '.join(prefix + u for u in sorted(unknown))}")
+    kwargs = {}
+    for key, value in tree.items():
+        typ = hints[key]
+        if dataclasses.is_dataclass(typ):
+            kwargs[key] = _build(typ, value, f"{prefix}{key}.")
+        elif typing.get_origin(typ) is tuple:
+            kwargs[key] = tuple(float(v) for v in value)
+        else:
+            kwargs[key] = value
+    try:
+        return cls(**kwargs)
+    except ValueError as e:
+        raise ValueError(f"{prefix}{e}" if prefix and not str(e).startswith(prefix) else str(e))

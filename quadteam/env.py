@@ -1,0 +1,425 @@
+"""TeamEnv: four robots and a payload as one MJX environment, Brax-style.
+
+``reset(key) -> State`` and ``step(state, action) -> State`` for one
+environment; ``jax.vmap`` them for a batch (every environment keeps its own
+terrain level, command and key in ``state.info``).  ``action`` is
+``[num_agents, 12]``; ``state.obs`` is ``[num_agents, 196]``; ``state.reward``
+is the team's one shared scalar.
+
+Each control step (100 Hz) sets the position actuators' targets, runs four
+MJX physics steps, then computes the tracking targets (Eq. 2, Appendix A,
+Eq. 3), the Table III reward terms and the observation.  An episode ends on
+a fall, a dropped or tipped payload, a non-finite simulation state (recorded
+as ``event/nan``) or after ``episode_length`` steps (truncation); the
+environment then resets itself, keeping its terrain level, and the returned
+state carries the new episode's first observation with the ending step's
+reward and ``done = 1`` (Brax's auto-reset convention).
+
+Only this module knows MJX's data layout; everything it computes goes
+through the pure functions of :mod:`quadteam.targets`,
+:mod:`quadteam.rewards`, :mod:`quadteam.observations` and
+:mod:`quadteam.terrain`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from quadteam import observations, rewards, scene, spatial, targets, terrain
+from quadteam.config import ScenarioConfig, load_scenario
+
+
+@struct.dataclass
+class State:
+    """One environment's state (MuJoCo Playground's layout)."""
+
+    data: mjx.Data
+    obs: jax.Array  # [A, obs_size]
+    reward: jax.Array  # []
+    done: jax.Array  # [] 1.0 when the step ended the episode
+    metrics: dict[str, jax.Array]
+    info: dict[str, Any]
+
+
+@struct.dataclass
+class Kinematics:
+    """What the targets, rewards and observations read, for one environment."""
+
+    agent_pos: jax.Array  # [A, 3] trunk position
+    agent_rot: jax.Array  # [A, 3, 3] trunk orientation
+    agent_euler: jax.Array  # [A, 3] roll pitch yaw
+    agent_tilt: jax.Array  # [A]
+    agent_vel: jax.Array  # [A, 3] world linear velocity
+    agent_angvel: jax.Array  # [A, 3] trunk-frame angular velocity
+    joint_pos: jax.Array  # [A, 12]
+    joint_vel: jax.Array  # [A, 12]
+    agent_terrain: jax.Array  # [A] terrain height under each trunk
+    payload_pos: jax.Array  # [3]
+    payload_quat: jax.Array  # [4]
+    payload_euler: jax.Array  # [3]
+    payload_vel: jax.Array  # [3] world
+    payload_angvel: jax.Array  # [3] world
+    payload_terrain: jax.Array  # [] terrain height under the payload centre
+
+
+class TeamEnv:
+    """The collaborative-manipulation environment of the paper, on MJX."""
+
+    def __init__(self, config: ScenarioConfig):
+        self.config = config
+        sc = config.scene
+        self.mj_model, self.index = scene.build_model(sc)
+        self.mjx_model = mjx.put_model(self.mj_model)
+        self.num_agents = sc.num_agents
+        self.action_size = scene.NUM_JOINTS
+        self.observation_size = observations.observation_size(sc.num_agents)
+        self.dt = sc.control_dt
+
+        # Terrain curriculum buffers: heights [L, V, nrow, ncol] in metres, and
+        # the same as MuJoCo heightfield data (normalized by the elevation scale).
+        self.terrain_heights = terrain.level_buffers(
+            config.terrain, sc.grid_shape, sc.terrain_resolution
+        )
+        num_levels, num_variants = self.terrain_heights.shape[:2]
+        self.num_levels = num_levels
+        self._heights = jp.asarray(self.terrain_heights)
+        self._hfield_data = jp.asarray(
+            self.terrain_heights.reshape(num_levels, num_variants, -1) / sc.terrain_max_height
+        )
+        self.terrain_origin = (
+            sc.terrain_center[0] - 0.5 * sc.terrain_size[0],
+            sc.terrain_center[1] - 0.5 * sc.terrain_size[1],
+        )
+
+        self._vertices = jp.asarray(scene.vertex_offsets(sc.num_agents, sc.vertex_radius))
+        self._standing = jp.asarray(scene.STANDING_POSE)
+        self._qpos0 = jp.asarray(scene.standing_qpos(self.mj_model, self.index, sc))
+        self._data0 = mjx.make_data(self.mjx_model)
+
+    # --- model and terrain --------------------------------------------------
+
+    def model_at(self, level: jax.Array, variant: jax.Array) -> mjx.Model:
+        """The MJX model with the heightfield of terrain ``(level, variant)``."""
+        return self.mjx_model.replace(hfield_data=self._hfield_data[level, variant])
+
+    def heights_at(self, level: jax.Array, variant: jax.Array) -> jax.Array:
+        """``[nrow, ncol]`` terrain heights of ``(level, variant)``."""
+        return self._heights[level, variant]
+
+    def terrain_height(self, heights: jax.Array, xy: jax.Array) -> jax.Array:
+        """Height of the terrain ``heights`` under ``xy [..., 2]``."""
+        return terrain.height_at(
+            heights, xy, self.terrain_origin, self.config.scene.terrain_resolution
+        )
+
+    def set_level(self, state: State, level: jax.Array) -> State:
+        """Moves an environment to terrain ``level``; it applies at the next reset."""
+        level = jp.clip(jp.asarray(level, jp.int32), 0, self.num_levels - 1)
+        return state.replace(info={**state.info, "level": level})
+
+    # --- reset --------------------------------------------------------------
+
+    def reset(self, rng: jax.Array, level: jax.Array | int | None = None) -> State:
+        """A new episode, standing still at the spawn on terrain ``level``."""
+        if level is None:
+            level = self.config.terrain.initial_level
+        level = jp.asarray(level, jp.int32)
+        data, info = self._new_episode(rng, level)
+        kin = self._kinematics(data, self.heights_at(info["level"], info["variant"]))
+        obs = self._observation(kin, info, jp.zeros((self.num_agents, scene.NUM_FEET)))
+        metrics = {f"reward/{n}": jp.zeros(()) for n in rewards.TERM_NAMES}
+        metrics.update({f"event/{n}": jp.zeros(()) for n in _EVENTS})
+        metrics.update({"payload/forward_speed": jp.zeros(()), "payload/yaw_rate": jp.zeros(())})
+        return State(data, obs, jp.zeros(()), jp.zeros(()), metrics, info)
+
+    def _new_episode(self, rng: jax.Array, level: jax.Array) -> tuple[mjx.Data, dict]:
+        cfg = self.config
+        rng, key_variant, key_cmd = jax.random.split(rng, 3)
+        variant = jax.random.randint(key_variant, (), 0, cfg.terrain.variants)
+        lo, hi = np.array(
+            [cfg.command.forward_speed, cfg.command.lateral_speed, cfg.command.yaw_rate]
+        ).T
+        command = jax.random.uniform(key_cmd, (3,), minval=lo, maxval=hi)
+
+        # Stand every robot on the terrain under its vertex; the payload rests
+        # level on the highest support.
+        heights = self.heights_at(level, variant)
+        idx = self.index
+        qpos = self._qpos0
+        xy = qpos[idx.root_qpos[:, :2]]
+        ground = self.terrain_height(heights, xy)
+        qpos = qpos.at[idx.root_qpos[:, 2]].add(ground)
+        payload_z = cfg.scene.payload_rest_height + jp.max(ground) + 0.005
+        qpos = qpos.at[idx.payload_qpos[2]].set(payload_z)
+        ctrl = jp.zeros(self.mj_model.nu).at[idx.actuators.ravel()].set(
+            jp.tile(self._standing, self.num_agents)
+        )
+        data = self._data0.replace(qpos=qpos, ctrl=ctrl)
+
+        h = cfg.targets.history_length
+        info = {
+            "rng": rng,
+            "step": jp.zeros((), jp.int32),
+            "level": level,
+            "variant": variant,
+            "command": command,
+            "heading": jp.zeros(()),
+            "yaw_rate_history": jp.zeros(h),
+            "yaw_error_history": jp.zeros(h),
+            "truncation": jp.zeros(()),
+        }
+        return data, info
+
+    # --- step ---------------------------------------------------------------
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One control step: action ``[A, 12]`` in, the next state out."""
+        cfg = self.config
+        info = state.info
+        model = self.model_at(info["level"], info["variant"])
+        data = state.data.replace(ctrl=self._ctrl(state.data.ctrl, action))
+
+        def physics_step(d, _):
+            return mjx.step(model, d), None
+
+        data, _ = jax.lax.scan(physics_step, data, None, length=cfg.scene.n_substeps)
+        finite = jp.all(jp.isfinite(data.qpos)) & jp.all(jp.isfinite(data.qvel))
+
+        heights = self.heights_at(info["level"], info["variant"])
+        kin = self._kinematics(data, heights)
+        contact = self._foot_contact(data, heights)
+
+        cmd_rate = info["command"][2]
+        heading = info["heading"] + cmd_rate * self.dt
+        yaw_rate = kin.payload_angvel[2]
+        yaw_error = targets.wrap_angle(kin.payload_euler[2] - heading)
+        info = {
+            **info,
+            "step": info["step"] + 1,
+            "heading": heading,
+            "yaw_rate_history": targets.push_history(info["yaw_rate_history"], yaw_rate),
+            "yaw_error_history": targets.push_history(info["yaw_error_history"], yaw_error),
+        }
+
+        terms = self._reward_terms(data, kin, info, contact, heights)
+        reward = rewards.combine(terms, cfg.weights)
+        events = self._events(kin)
+        events["nan"] = 1.0 - finite.astype(jp.float32)
+        terminated = jp.clip(sum(events.values()), 0.0, 1.0)
+        truncated = (info["step"] >= cfg.episode_length).astype(jp.float32) * (1.0 - terminated)
+        done = jp.maximum(terminated, truncated)
+        events["truncation"] = truncated
+        info["truncation"] = truncated
+
+        obs = self._observation(kin, info, contact)
+        weights = cfg.weights.as_dict()
+        metrics = {f"reward/{n}": weights[n] * terms[n] for n in rewards.TERM_NAMES}
+        metrics.update({f"event/{n}": v for n, v in events.items()})
+        forward = spatial.to_local(spatial.quat_to_mat(kin.payload_quat), kin.payload_vel)[0]
+        metrics.update({"payload/forward_speed": forward, "payload/yaw_rate": yaw_rate})
+        # A non-finite simulation ends the episode with no reward and no
+        # non-finite number leaking into the learner.
+        reward = jp.where(finite, reward, 0.0)
+        obs = jp.where(finite, obs, 0.0)
+        metrics = {k: jp.where(finite, v, 0.0) for k, v in metrics.items()}
+        metrics["event/nan"] = events["nan"]
+
+        state = State(data, obs, reward, done, metrics, info)
+        return self._auto_reset(state)
+
+    def _ctrl(self, ctrl: jax.Array, action: jax.Array) -> jax.Array:
+        """Desired joint positions: standing pose + action_scale * action."""
+        target = self._standing + self.config.action_scale * action  # [A, 12]
+        return ctrl.at[self.index.actuators.ravel()].set(target.ravel())
+
+    def _auto_reset(self, state: State) -> State:
+        rng, key_reset = jax.random.split(state.info["rng"])
+        data0, info0 = self._new_episode(key_reset, state.info["level"])
+        kin0 = self._kinematics(data0, self.heights_at(info0["level"], info0["variant"]))
+        obs0 = self._observation(kin0, info0, jp.zeros((self.num_agents, scene.NUM_FEET)))
+        done = state.done > 0
+
+        def pick(fresh, old):
+            if isinstance(old, np.ndarray):  # static layout fields of mjx.Data
+                return old
+            return jp.where(done, fresh, old)
+
+        data = jax.tree.map(pick, data0, state.data)
+        info = jax.tree.map(pick, info0, state.info)
+        info["rng"] = rng
+        info["truncation"] = state.info["truncation"]
+        obs = jp.where(done, obs0, state.obs)
+        return state.replace(data=data, obs=obs, info=info)
+
+    # --- what the step reads ------------------------------------------------
+
+    def _kinematics(self, data: mjx.Data, heights: jax.Array) -> Kinematics:
+        idx = self.index
+        qpos, qvel = data.qpos, data.qvel
+        root = qpos[idx.root_qpos]  # [A, 7]
+        agent_quat = root[:, 3:]
+        rot = spatial.quat_to_mat(agent_quat)
+        payload = qpos[idx.payload_qpos]
+        payload_rot = spatial.quat_to_mat(payload[3:])
+        payload_qvel = qvel[idx.payload_qvel]
+        root_vel = qvel[idx.root_qvel]  # [A, 6]: world linear, local angular
+        return Kinematics(
+            agent_pos=root[:, :3],
+            agent_rot=rot,
+            agent_euler=spatial.quat_to_euler(agent_quat),
+            agent_tilt=spatial.tilt(agent_quat),
+            agent_vel=root_vel[:, :3],
+            agent_angvel=root_vel[:, 3:],
+            joint_pos=qpos[idx.joint_qpos],
+            joint_vel=qvel[idx.joint_qvel],
+            agent_terrain=self.terrain_height(heights, root[:, :2]),
+            payload_pos=payload[:3],
+            payload_quat=payload[3:],
+            payload_euler=spatial.quat_to_euler(payload[3:]),
+            payload_vel=payload_qvel[:3],
+            payload_angvel=spatial.to_world(payload_rot, payload_qvel[3:]),
+            payload_terrain=self.terrain_height(heights, payload[:2]),
+        )
+
+    def _foot_contact(self, data: mjx.Data, heights: jax.Array) -> jax.Array:
+        """``[A, 4]``: 1 where a foot touches the terrain.
+
+        Read from geometry, not from MJX's contact list: a foot is in contact
+        when its sphere comes within ``FOOT_CONTACT_MARGIN`` of the terrain
+        surface beneath it.  This is the same under MJX and MuJoCo C, whose
+        contact lists differ in layout.
+        """
+        foot = data.geom_xpos[self.index.foot_geoms]  # [A, 4, 3]
+        gap = foot[..., 2] - self.terrain_height(heights, foot[..., :2]) - scene.FOOT_RADIUS
+        return (gap < FOOT_CONTACT_MARGIN).astype(jp.float32)
+
+    def _targets(self, kin: Kinematics, info: dict) -> dict[str, jax.Array]:
+        t = self.config.targets
+        payload_xy, payload_yaw = kin.payload_pos[:2], kin.payload_euler[2]
+        command = info["command"]
+        return {
+            "vertex": targets.vertex_targets(payload_xy, payload_yaw, self._vertices),
+            "velocity": targets.velocity_targets(
+                payload_yaw, command[:2], command[2], self._vertices
+            ),
+            "height": targets.height_targets(
+                kin.agent_pos[:, :2], payload_xy, kin.agent_terrain, t.h0, t.k_h,
+                self.config.scene.vertex_radius, t.h_min, t.h_max,
+            ),
+        }
+
+    def _reward_terms(self, data, kin: Kinematics, info, contact, heights):
+        idx = self.index
+        tgt = self._targets(kin, info)
+        foot_pos = data.geom_xpos[idx.foot_geoms]  # [A, 4, 3]
+        foot_vel = data.sensordata[idx.foot_vel_sensor]  # [A, 4, 3]
+        return rewards.reward_terms(
+            vertex_target=tgt["vertex"],
+            agent_xy=kin.agent_pos[:, :2],
+            velocity_target=tgt["velocity"],
+            agent_velocity=kin.agent_vel[:, :2],
+            payload_yaw=kin.payload_euler[2],
+            agent_yaw=kin.agent_euler[:, 2],
+            yaw_rate_target=info["command"][2],
+            yaw_rate_history=info["yaw_rate_history"],
+            yaw_error_history=info["yaw_error_history"],
+            height_target=tgt["height"],
+            agent_height=kin.agent_pos[:, 2],
+            joint_torque=data.actuator_force[idx.actuators],
+            foot_height=foot_pos[..., 2],
+            foot_terrain_height=self.terrain_height(heights, foot_pos[..., :2]),
+            foot_velocity=foot_vel,
+            foot_contact=contact,
+            agent_pitch=kin.agent_euler[:, 1],
+            sharpness=self.config.sharpness,
+        )
+
+    def _events(self, kin: Kinematics) -> dict[str, jax.Array]:
+        """Early-termination events, each 0.0 or 1.0."""
+        term = self.config.termination
+        rest = self.config.scene.payload_rest_height
+        trunk_height = kin.agent_pos[:, 2] - kin.agent_terrain
+        fall = jp.any(trunk_height < term.min_trunk_height) | jp.any(
+            kin.agent_tilt > term.max_trunk_tilt
+        )
+        drop = kin.payload_pos[2] - kin.payload_terrain < rest - term.max_payload_drop
+        tipped = spatial.tilt(kin.payload_quat) > term.max_payload_tilt
+        return {
+            "fall": fall.astype(jp.float32),
+            "payload_drop": drop.astype(jp.float32),
+            "payload_tilt": tipped.astype(jp.float32),
+        }
+
+    def _observation(self, kin: Kinematics, info: dict, contact: jax.Array) -> jax.Array:
+        tgt = self._targets(kin, info)
+        payload_xy, payload_yaw = kin.payload_pos[:2], kin.payload_euler[2]
+        agent_xy = kin.agent_pos[:, :2]
+        to_payload = targets.rot_z(-payload_yaw)
+        agent_heading = targets.rot_z(-kin.agent_euler[:, 2])  # [A, 2, 2]
+        world_yaw_rate = spatial.to_world(kin.agent_rot, kin.agent_angvel)[:, 2]
+        blocks = observations.agent_block(
+            h=kin.agent_pos[:, 2] - kin.agent_terrain,
+            theta=kin.agent_euler,
+            q=kin.joint_pos - self._standing,
+            qd=kin.joint_vel,
+            v=spatial.to_local(kin.agent_rot, kin.agent_vel),
+            omega=kin.agent_angvel,
+            contact=contact,
+            p_R=(agent_xy - payload_xy) @ to_payload.T,
+            h_tgt=tgt["height"] - kin.agent_terrain,
+            v_tgt=jp.einsum("aij,aj->ai", agent_heading, tgt["velocity"]),
+            e_v=jp.linalg.norm(tgt["velocity"] - kin.agent_vel[:, :2], axis=-1),
+            e_w=info["command"][2] - world_yaw_rate,
+            s_vr=jp.linalg.norm(tgt["vertex"] - agent_xy, axis=-1),
+        )
+        payload = observations.payload_block(
+            p=kin.payload_pos,
+            theta=kin.payload_euler,
+            v=kin.payload_vel,
+            omega=kin.payload_angvel,
+        )
+        return observations.assemble(blocks, payload)
+
+
+# A foot closer than this to the terrain (m) counts as touching it: loaded
+# feet sink about 1 mm into the contact, swinging feet clear it by centimetres.
+FOOT_CONTACT_MARGIN = 0.005
+
+_EVENTS = ("fall", "payload_drop", "payload_tilt", "nan", "truncation")
+
+
+def make_env(scenario: str | ScenarioConfig = "straight", **overrides: Any) -> TeamEnv:
+    """The environment for a scenario (``straight``, ``curve``, ``terrain``).
+
+    ``overrides`` change any scenario field by its name or dotted path, e.g.
+    ``make_env("straight", payload_mass=20.0, forward_speed=(1.0, 1.0))``; a
+    ready :class:`ScenarioConfig` is taken as it is.
+    """
+    if isinstance(scenario, ScenarioConfig):
+        if overrides:
+            raise ValueError("overrides need a scenario name, not a ScenarioConfig")
+        return TeamEnv(scenario)
+    return TeamEnv(load_scenario(scenario, **overrides))
+
+
+def mujoco_data_like(env: TeamEnv, state: State) -> mujoco.MjData:
+    """A MuJoCo C ``MjData`` holding an (unbatched) env state's qpos, qvel, ctrl.
+
+    Sets ``env.mj_model``'s heightfield to the state's terrain, so MuJoCo C
+    steps the same scene MJX does.
+    """
+    level, variant = int(state.info["level"]), int(state.info["variant"])
+    env.mj_model.hfield_data[:] = np.asarray(env._hfield_data[level, variant])
+    d = mujoco.MjData(env.mj_model)
+    d.qpos[:] = np.asarray(state.data.qpos)
+    d.qvel[:] = np.asarray(state.data.qvel)
+    d.ctrl[:] = np.asarray(state.data.ctrl)
+    mujoco.mj_forward(env.mj_model, d)
+    return d

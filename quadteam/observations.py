@@ -1,0 +1,124 @@
+"""The observation vector of Section II-B, index by index, in one place.
+
+For four agents it has 196 numbers: a 46-number block per agent and a
+12-number payload block.  Every agent's network reads the whole vector
+(Section III-B).  Row ``i`` of the environment's ``obs [A, 196]`` lists agent
+``i``'s block first, then the other agents in cyclic order (``i+1, i+2, ...``),
+then the payload: each network sees itself in the same place, and row 0 is
+the canonical team order (agent 0, 1, 2, 3), which the centralized baseline
+reads.
+
+Agent block (:data:`AGENT_LAYOUT`, offsets within the block):
+
+====  =====  ===============================================================
+ idx  name   meaning
+====  =====  ===============================================================
+ 0    h      trunk height above the terrain beneath it (m)
+ 1-3  theta  trunk orientation: roll, pitch, yaw (rad, ZYX Euler, world)
+ 4-15 q      joint positions minus the standing pose (rad), LF RF LH RH x
+             HAA HFE KFE
+16-27 qd     joint velocities (rad/s)
+28-30 v      trunk linear velocity, trunk frame (m/s)
+31-33 omega  trunk angular velocity, trunk frame (rad/s)
+34-37 I      contact state of the four feet (1 touching terrain, else 0)
+38-39 p_R    agent position in the payload frame, x-y (m)
+ 40   h_tgt  target height above the terrain, Eq. 3 (m)
+41-42 v_tgt  target velocity (Appendix A) in the agent's heading frame (m/s)
+ 43   e_v    linear velocity tracking difference ||v_tgt - v||, x-y, world
+ 44   e_w    yaw-rate tracking difference, commanded minus actual (rad/s)
+ 45   s_vr   distance from the agent's CoM to its vertex, x-y (m)
+====  =====  ===============================================================
+
+Payload block (:data:`PAYLOAD_LAYOUT`): p (3, world, relative to the spawn
+point), theta (3, roll pitch yaw), v (3, world), omega (3, world).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jp
+import numpy as np
+
+AGENT_LAYOUT: tuple[tuple[str, int], ...] = (
+    ("h", 1),
+    ("theta", 3),
+    ("q", 12),
+    ("qd", 12),
+    ("v", 3),
+    ("omega", 3),
+    ("contact", 4),
+    ("p_R", 2),
+    ("h_tgt", 1),
+    ("v_tgt", 2),
+    ("e_v", 1),
+    ("e_w", 1),
+    ("s_vr", 1),
+)
+PAYLOAD_LAYOUT: tuple[tuple[str, int], ...] = (("p", 3), ("theta", 3), ("v", 3), ("omega", 3))
+AGENT_SIZE = sum(n for _, n in AGENT_LAYOUT)  # 46
+PAYLOAD_SIZE = sum(n for _, n in PAYLOAD_LAYOUT)  # 12
+
+
+def observation_size(num_agents: int) -> int:
+    """Length of the vector each agent reads: 196 for four agents."""
+    return num_agents * AGENT_SIZE + PAYLOAD_SIZE
+
+
+def slices(layout: tuple[tuple[str, int], ...]) -> dict[str, slice]:
+    """Name -> slice within a block."""
+    out, start = {}, 0
+    for name, n in layout:
+        out[name] = slice(start, start + n)
+        start += n
+    return out
+
+
+AGENT_SLICES = slices(AGENT_LAYOUT)
+PAYLOAD_SLICES = slices(PAYLOAD_LAYOUT)
+
+
+def agent_index(num_agents: int, row: int, agent: int, name: str) -> slice:
+    """Where ``agent``'s ``name`` sits in observation row ``row`` (cyclic order)."""
+    position = (agent - row) % num_agents
+    s = AGENT_SLICES[name]
+    base = position * AGENT_SIZE
+    return slice(base + s.start, base + s.stop)
+
+
+def payload_index(num_agents: int, name: str) -> slice:
+    """Where the payload's ``name`` sits in every observation row."""
+    s = PAYLOAD_SLICES[name]
+    base = num_agents * AGENT_SIZE
+    return slice(base + s.start, base + s.stop)
+
+
+def agent_block(**fields: jp.ndarray) -> jp.ndarray:
+    """Concatenates per-agent fields in :data:`AGENT_LAYOUT` order: ``[A, 46]``.
+
+    Each field is ``[A]`` or ``[A, n]`` with ``n`` as in the layout.
+    """
+    parts = []
+    for name, n in AGENT_LAYOUT:
+        x = fields[name]
+        x = x[:, None] if x.ndim == 1 else x
+        if x.shape[-1] != n:
+            raise ValueError(f"observation field {name} has width {x.shape[-1]}, expected {n}")
+        parts.append(x)
+    return jp.concatenate(parts, axis=-1)
+
+
+def payload_block(**fields: jp.ndarray) -> jp.ndarray:
+    """Concatenates payload fields in :data:`PAYLOAD_LAYOUT` order: ``[12]``."""
+    return jp.concatenate([fields[name] for name, _ in PAYLOAD_LAYOUT])
+
+
+def cyclic_order(num_agents: int) -> np.ndarray:
+    """``[A, A]``: row i lists agents i, i+1, ... (mod A)."""
+    a = np.arange(num_agents)
+    return (a[:, None] + a[None, :]) % num_agents
+
+
+def assemble(agent_blocks: jp.ndarray, payload: jp.ndarray) -> jp.ndarray:
+    """Every agent's observation, ``[A, A*46 + 12]``, from ``[A, 46]`` and ``[12]``."""
+    num_agents = agent_blocks.shape[0]
+    team = agent_blocks[cyclic_order(num_agents)].reshape(num_agents, -1)
+    return jp.concatenate([team, jp.broadcast_to(payload, (num_agents, payload.shape[0]))], -1)

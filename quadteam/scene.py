@@ -1,0 +1,328 @@
+"""The team scene: N robots from ``envs/robot.xml`` under a payload, on a heightfield.
+
+Built with :class:`mujoco.MjSpec` from the one robot description, so the robot
+is described once and attached N times (prefix ``a{i}_``).  The scene follows
+Section IV-A of the paper:
+
+* a 4 m x 4 m x 0.2 m payload (default 8 kg) resting on the robots' supports,
+  each robot under one vertex of the payload (Eq. 2, Appendix A);
+* friction 0.7 between payload and agents and between terrain and agents;
+* restitution 0.5 (payload-agent) and 0.2 (terrain-agent), approximated with
+  MuJoCo's direct stiffness/damping contact reference (negative ``solref``):
+  see :func:`restitution_solref`;
+* physics step 0.0025 s; the policy acts at 100 Hz (4 physics steps).
+
+Contacts are filtered to what matters (``envs/robot.xml`` documents the
+bits): feet and trunks against terrain, supports and trunks against the
+payload.  The payload never collides with the terrain: a 4 m box against a
+heightfield costs MJX more than the rest of the scene together, and a payload
+that reaches the ground has been dropped, which the environment detects from
+its height.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+ROBOT_XML = Path(__file__).resolve().parent.parent / "envs" / "robot.xml"
+
+LEG_NAMES = ("LF", "RF", "LH", "RH")
+JOINT_NAMES = tuple(f"{leg}_{j}" for leg in LEG_NAMES for j in ("HAA", "HFE", "KFE"))
+# Standing pose (radians), the action's zero: knees inward as on ANYmal.
+STANDING_POSE = np.array(
+    [0.0, 0.4, -0.8, 0.0, 0.4, -0.8, 0.0, -0.4, 0.8, 0.0, -0.4, 0.8], dtype=np.float64
+)
+# Trunk height above flat ground in the standing pose: 2 x 0.25 cos(0.4) + 0.03.
+STANDING_HEIGHT = 2 * 0.25 * math.cos(0.4) + 0.03
+# Top of the support above the trunk's origin (robot.xml: support at +0.1, 0.1 tall).
+SUPPORT_TOP = 0.2
+NUM_JOINTS = 12
+FOOT_RADIUS = 0.03  # robot.xml foot sphere
+NUM_FEET = 4
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneConfig:
+    """What the scene is made of.  Lengths in metres, masses in kilograms."""
+
+    num_agents: int = 4
+    """Robots in the team (paper: 4)."""
+    payload_mass: float = 8.0
+    """Payload mass (paper trains with 8 kg, tests 5-30 kg)."""
+    payload_size: tuple[float, float, float] = (4.0, 4.0, 0.2)
+    """Payload length, width, thickness (paper: 4 m x 4 m x 0.2 m)."""
+    vertex_radius: float = 1.5 * math.sqrt(2.0)
+    """Distance of each robot's vertex from the payload centre; also the
+    critical line's radius r_c (Eq. 3).  Vertices lie on this circle at
+    45 deg + k 360/N, so for N = 4 at (+-1.5, +-1.5): 0.5 m inside the
+    payload's corners."""
+    friction: float = 0.7
+    """Sliding friction, payload-agent and terrain-agent (Section IV-A)."""
+    restitution_payload: float = 0.5
+    """Payload-agent restitution (Section IV-A)."""
+    restitution_terrain: float = 0.2
+    """Terrain-agent restitution (Section IV-A)."""
+    contact_frequency: float = 100.0
+    """Natural frequency (rad/s) of the contact spring that carries the
+    restitution: stiff enough that an 8 kg payload sinks ~1 mm, soft enough
+    for the 0.0025 s step (period 63 ms = 25 steps)."""
+    timestep: float = 0.0025
+    """Physics step (Section IV-A)."""
+    control_dt: float = 0.01
+    """Policy period: 100 Hz (Section IV-A)."""
+    solver_iterations: int = 4
+    """Newton iterations of MuJoCo's constraint solver."""
+    ls_iterations: int = 8
+    """Line-search iterations of the solver."""
+    terrain_size: tuple[float, float] = (16.0, 12.0)
+    """Heightfield extent along x and y."""
+    terrain_center: tuple[float, float] = (3.0, 0.0)
+    """Heightfield centre: ahead of the spawn, the way the team walks."""
+    terrain_resolution: float = 0.1
+    """Heightfield grid spacing."""
+    terrain_max_height: float = 1.0
+    """Heightfield elevation scale (MuJoCo's size[2]); terrain heights are
+    stored in [0, terrain_max_height]."""
+
+    def __post_init__(self):
+        _require(self.num_agents >= 1, "num_agents", self.num_agents, "must be at least 1")
+        _require(self.payload_mass > 0, "payload_mass", self.payload_mass, "must be positive")
+        _require(
+            all(s > 0 for s in self.payload_size), "payload_size", self.payload_size,
+            "must be positive",
+        )
+        _require(self.vertex_radius > 0, "vertex_radius", self.vertex_radius, "must be positive")
+        _require(self.friction > 0, "friction", self.friction, "must be positive")
+        for name in ("restitution_payload", "restitution_terrain"):
+            value = getattr(self, name)
+            _require(0.0 < value < 1.0, name, value, "must lie in (0, 1)")
+        _require(self.timestep > 0, "timestep", self.timestep, "must be positive")
+        ratio = self.control_dt / self.timestep
+        _require(
+            ratio >= 1 and abs(ratio - round(ratio)) < 1e-6, "control_dt", self.control_dt,
+            f"must be a whole multiple of timestep={self.timestep}",
+        )
+        _require(
+            self.terrain_resolution > 0, "terrain_resolution", self.terrain_resolution,
+            "must be positive",
+        )
+        _require(
+            self.terrain_max_height > 0, "terrain_max_height", self.terrain_max_height,
+            "must be positive",
+        )
+
+    @property
+    def n_substeps(self) -> int:
+        """Physics steps per policy step."""
+        return int(round(self.control_dt / self.timestep))
+
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        """(nrow, ncol) of the heightfield: rows along y, columns along x."""
+        ncol = int(round(self.terrain_size[0] / self.terrain_resolution)) + 1
+        nrow = int(round(self.terrain_size[1] / self.terrain_resolution)) + 1
+        return nrow, ncol
+
+    @property
+    def payload_rest_height(self) -> float:
+        """Payload centre height above flat ground when resting on the supports."""
+        return STANDING_HEIGHT + SUPPORT_TOP + 0.5 * self.payload_size[2]
+
+
+def _require(ok: bool, field: str, value, why: str):
+    if not ok:
+        raise ValueError(f"{field}={value!r} {why}")
+
+
+def vertex_offsets(num_agents: int, radius: float) -> np.ndarray:
+    """Vertices p_vi in the payload frame (Eq. 2), shape [A, 2].
+
+    Agent k sits at angle 45 deg + k * 360/N, counter-clockwise; for four
+    agents that is front-left, rear-left, rear-right, front-right:
+    (+r/sqrt2, +r/sqrt2), (-, +), (-, -), (+, -).
+    """
+    angles = np.pi / 4 + 2 * np.pi * np.arange(num_agents) / num_agents
+    return radius * np.stack([np.cos(angles), np.sin(angles)], axis=-1)
+
+
+def contact_restitution(zeta: float) -> float:
+    """Restitution of a unilateral spring-damper contact of damping ratio ``zeta`` (< 1).
+
+    A body meeting a spring-damper (mass-normalized: ``p'' = -w^2 p - 2 zeta w p'``
+    for penetration ``p``) leaves it when the contact force ``w^2 p + 2 zeta w p'``
+    falls to zero, which happens before the spring is back at rest.  With
+    ``w_d = sqrt(1 - zeta^2)`` that is at phase ``theta = pi - atan2(2 zeta w_d,
+    1 - 2 zeta^2)`` of the damped oscillation, and the exit speed over the
+    entry speed is ``exp(-zeta theta / w_d) |cos theta - zeta / w_d sin theta|``.
+    """
+    wd = math.sqrt(1.0 - zeta * zeta)
+    theta = math.pi - math.atan2(2.0 * zeta * wd, 1.0 - 2.0 * zeta * zeta)
+    return math.exp(-zeta * theta / wd) * abs(math.cos(theta) - zeta / wd * math.sin(theta))
+
+
+def restitution_solref(restitution: float, frequency: float) -> tuple[float, float]:
+    """Negative MuJoCo ``solref`` (-stiffness, -damping) for a restitution.
+
+    MuJoCo has no restitution coefficient.  With a negative solref a contact's
+    reference acceleration is ``-b v - k r``: a unilateral spring-damper of
+    natural frequency ``w = sqrt(k)`` and damping ratio ``zeta = b / (2 w)``.
+    The damping ratio whose :func:`contact_restitution` is the asked-for
+    coefficient is found by bisection.  tests/test_scene.py drops a sphere
+    under MuJoCo C and under MJX and measures the bounce.
+    """
+    lo, hi = 0.0, 0.999  # contact_restitution falls from 1 to 0 over [0, 1)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if contact_restitution(mid) > restitution:
+            lo = mid
+        else:
+            hi = mid
+    zeta = 0.5 * (lo + hi)
+    return -(frequency**2), -(2.0 * zeta * frequency)
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneIndex:
+    """Addresses into the compiled model, agent-major.  All NumPy, static."""
+
+    num_agents: int
+    trunk_body: np.ndarray  # [A]
+    payload_body: int
+    root_qpos: np.ndarray  # [A, 7] free joint qpos addresses
+    root_qvel: np.ndarray  # [A, 6]
+    joint_qpos: np.ndarray  # [A, 12]
+    joint_qvel: np.ndarray  # [A, 12]
+    actuators: np.ndarray  # [A, 12]
+    foot_geoms: np.ndarray  # [A, 4]
+    foot_vel_sensor: np.ndarray  # [A, 4, 3] sensordata addresses
+    payload_qpos: np.ndarray  # [7]
+    payload_qvel: np.ndarray  # [6]
+    terrain_geom: int
+    hfield: int
+
+
+def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
+    """The team scene as an editable MjSpec (robots, payload, heightfield)."""
+    spec = mujoco.MjSpec()
+    spec.modelname = f"quadteam_{cfg.num_agents}"
+    spec.option.timestep = cfg.timestep
+    spec.option.iterations = cfg.solver_iterations
+    spec.option.ls_iterations = cfg.ls_iterations
+    spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
+    spec.visual.global_.offwidth = 1280
+    spec.visual.global_.offheight = 720
+
+    ref_terrain = restitution_solref(cfg.restitution_terrain, cfg.contact_frequency)
+    ref_payload = restitution_solref(cfg.restitution_payload, cfg.contact_frequency)
+    friction = [cfg.friction, 0.005, 0.0001]
+
+    _add_terrain(spec, cfg, ref_terrain, friction)
+    spec.worldbody.add_light(pos=[0, 0, 6], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+
+    xml = ROBOT_XML.read_text()
+    vertices = vertex_offsets(cfg.num_agents, cfg.vertex_radius)
+    for i, (x, y) in enumerate(vertices):
+        robot = mujoco.MjSpec.from_string(xml)
+        for geom in robot.geoms:
+            if geom.conaffinity & 2:  # support or trunk: touches the payload
+                geom.solref = ref_payload
+            if geom.conaffinity & 1:  # foot or trunk: touches the terrain
+                geom.solref = ref_terrain
+            if geom.conaffinity:
+                geom.friction = friction
+        frame = spec.worldbody.add_frame(pos=[x, y, 0.0])
+        spec.attach(robot, prefix=f"a{i}_", frame=frame)
+
+    payload = spec.worldbody.add_body(name="payload", pos=[0, 0, cfg.payload_rest_height])
+    payload.add_freejoint(name="payload_root")
+    half = [0.5 * s for s in cfg.payload_size]
+    payload.add_geom(
+        name="payload", type=mujoco.mjtGeom.mjGEOM_BOX, size=half, mass=cfg.payload_mass,
+        contype=2, conaffinity=0, friction=friction, solref=ref_payload,
+        rgba=[0.35, 0.45, 0.8, 0.6], group=1,
+    )
+    payload.add_site(name="payload_center")
+    # Camera following the team from behind and above, for evaluation videos.
+    spec.worldbody.add_camera(
+        name="chase", pos=[-7.0, -7.0, 6.0], xyaxes=[1, -1, 0, 0.45, 0.45, 0.77],
+        mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM,
+    )
+    return spec
+
+
+def _add_terrain(spec: mujoco.MjSpec, cfg: SceneConfig, solref, friction) -> None:
+    nrow, ncol = cfg.grid_shape
+    sx, sy = 0.5 * cfg.terrain_size[0], 0.5 * cfg.terrain_size[1]
+    spec.add_hfield(
+        name="terrain", size=[sx, sy, cfg.terrain_max_height, 0.1], nrow=nrow, ncol=ncol,
+        userdata=[0.0] * (nrow * ncol),
+    )
+    spec.worldbody.add_geom(
+        name="terrain", type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname="terrain",
+        pos=[cfg.terrain_center[0], cfg.terrain_center[1], 0.0], contype=1, conaffinity=0,
+        friction=friction, solref=solref, rgba=[0.45, 0.5, 0.4, 1.0],
+    )
+
+
+def build_model(cfg: SceneConfig) -> tuple[mujoco.MjModel, SceneIndex]:
+    """Compiles the scene; returns the model and its address table."""
+    model = build_spec(cfg).compile()
+    return model, scene_index(model, cfg.num_agents)
+
+
+def scene_index(model: mujoco.MjModel, num_agents: int) -> SceneIndex:
+    """Looks up every address the environment needs, by name."""
+
+    def jnt(name):
+        return model.joint(name)
+
+    root_qpos, root_qvel, joint_qpos, joint_qvel, acts, feet, foot_vel, trunks = (
+        [], [], [], [], [], [], [], []
+    )
+    for i in range(num_agents):
+        p = f"a{i}_"
+        root = jnt(p + "root")
+        root_qpos.append(root.qposadr[0] + np.arange(7))
+        root_qvel.append(root.dofadr[0] + np.arange(6))
+        joint_qpos.append([jnt(p + n).qposadr[0] for n in JOINT_NAMES])
+        joint_qvel.append([jnt(p + n).dofadr[0] for n in JOINT_NAMES])
+        acts.append([model.actuator(p + n).id for n in JOINT_NAMES])
+        feet.append([model.geom(f"{p}{leg}_foot").id for leg in LEG_NAMES])
+        foot_vel.append(
+            [model.sensor(f"{p}{leg}_foot_vel").adr[0] + np.arange(3) for leg in LEG_NAMES]
+        )
+        trunks.append(model.body(p + "trunk").id)
+    payload = jnt("payload_root")
+    return SceneIndex(
+        num_agents=num_agents,
+        trunk_body=np.array(trunks),
+        payload_body=model.body("payload").id,
+        root_qpos=np.array(root_qpos),
+        root_qvel=np.array(root_qvel),
+        joint_qpos=np.array(joint_qpos),
+        joint_qvel=np.array(joint_qvel),
+        actuators=np.array(acts),
+        foot_geoms=np.array(feet),
+        foot_vel_sensor=np.array(foot_vel),
+        payload_qpos=payload.qposadr[0] + np.arange(7),
+        payload_qvel=payload.dofadr[0] + np.arange(6),
+        terrain_geom=model.geom("terrain").id,
+        hfield=model.hfield("terrain").id,
+    )
+
+
+def standing_qpos(model: mujoco.MjModel, index: SceneIndex, cfg: SceneConfig) -> np.ndarray:
+    """qpos of the team standing on flat ground with the payload on top, [nq]."""
+    qpos = np.array(model.qpos0)
+    vertices = vertex_offsets(cfg.num_agents, cfg.vertex_radius)
+    for i in range(index.num_agents):
+        qpos[index.root_qpos[i]] = [*vertices[i], STANDING_HEIGHT, 1, 0, 0, 0]
+        qpos[index.joint_qpos[i]] = STANDING_POSE
+    qpos[index.payload_qpos] = [0, 0, cfg.payload_rest_height, 1, 0, 0, 0]
+    return qpos

@@ -1,0 +1,28 @@
+"""Shared fixtures.  MJX compiles are the slow part on a CPU, so the suite
+builds each environment once per session and reuses its jitted functions."""
+
+import os
+
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+import quadteam  # noqa: E402
+
+
+class Compiled:
+    """An environment with its batched, jitted reset and step."""
+
+    def __init__(self, env):
+        self.env = env
+        self.reset = jax.jit(jax.vmap(env.reset))
+        self.step = jax.jit(jax.vmap(env.step))
+        self.reset_one = jax.jit(env.reset)
+        self.step_one = jax.jit(env.step)
+
+
+@pytest.fixture(scope="session")
+def rough():
+    """The terrain scenario with three levels (zScale 0, 0.05, 0.10)."""
+    return Compiled(quadteam.make_env("terrain", zscale_max=0.1))

@@ -1,0 +1,98 @@
+"""Terrain: FBM generation, zScale levels, and the JAX height lookup."""
+
+import jax
+import jax.numpy as jp
+import mujoco
+import numpy as np
+import pytest
+
+from quadteam import scene, terrain
+
+SHAPE = (41, 61)
+RES = 0.1
+
+
+def test_same_seed_same_terrain_and_other_seed_other_terrain():
+    cfg = terrain.TerrainConfig(zscale_max=0.2, seed=3)
+    a = terrain.level_buffers(cfg, SHAPE, RES)
+    b = terrain.level_buffers(cfg, SHAPE, RES)
+    c = terrain.level_buffers(terrain.TerrainConfig(zscale_max=0.2, seed=4), SHAPE, RES)
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a[1:] - c[1:]).max() > 0.01
+
+
+def test_levels_are_flat_then_grow_with_zscale():
+    cfg = terrain.TerrainConfig(zscale_max=0.5, variants=3)
+    buffers = terrain.level_buffers(cfg, SHAPE, RES)
+    assert buffers.shape == (11, 3, *SHAPE)
+    np.testing.assert_allclose(cfg.zscales, 0.05 * np.arange(11), atol=1e-12)
+    assert np.all(buffers[0] == 0.0)  # level 0 is flat
+    # zScale is the peak-to-valley height: 0.05 m per level.
+    spans = buffers.max(axis=(2, 3)) - buffers.min(axis=(2, 3))
+    np.testing.assert_allclose(spans, np.repeat(cfg.zscales[:, None], 3, 1), atol=1e-6)
+    stds = buffers.std(axis=(2, 3)).mean(axis=1)
+    assert np.all(np.diff(stds) > 0)
+
+
+def test_fbm_has_hills_not_white_noise():
+    # Neighbouring grid points 0.1 m apart differ by far less than the span:
+    # the base frequency 0.2 /m makes hills ~5 m across.
+    h = terrain.level_buffers(terrain.TerrainConfig(zscale_max=0.5), SHAPE, RES)[-1, 0]
+    assert np.abs(np.diff(h, axis=1)).mean() < 0.05 * 0.5
+
+
+def test_height_at_grid_points_and_between():
+    heights = jp.array([[0.0, 1.0], [2.0, 4.0]])  # rows along y
+    origin, res = (10.0, 20.0), 0.5
+    pts = jp.array([[10.0, 20.0], [10.5, 20.0], [10.0, 20.5], [10.5, 20.5]])
+    np.testing.assert_allclose(terrain.height_at(heights, pts, origin, res), [0, 1, 2, 4])
+    # Below the diagonal (fy < fx): triangle (0,0) (1,0) (1,1), z = fx*1 + fy*(4-1).
+    # At fx = 0.75, fy = 0.25: 0.75 + 0.75 = 1.5.
+    below = terrain.height_at(heights, jp.array([10.375, 20.125]), origin, res)
+    np.testing.assert_allclose(below, 1.5, rtol=1e-6)
+    # Above it: triangle (0,0) (1,1) (0,1), z = fx*(4-2) + fy*2.  fx .25, fy .75: 2.0.
+    above = terrain.height_at(heights, jp.array([10.125, 20.375]), origin, res)
+    np.testing.assert_allclose(above, 2.0, rtol=1e-6)
+
+
+def test_height_at_matches_mujoco_heightfield_surface():
+    """Cast vertical rays at MuJoCo's own heightfield and compare hit heights."""
+    cfg = scene.SceneConfig(terrain_size=(6.0, 4.0), terrain_center=(0.5, -0.5))
+    model, index = scene.build_model(cfg)
+    tcfg = terrain.TerrainConfig(zscale_max=0.5, frequency=0.8, seed=7)
+    heights = terrain.level_buffers(tcfg, cfg.grid_shape, cfg.terrain_resolution)[-1, 0]
+    model.hfield_data[:] = heights.ravel() / cfg.terrain_max_height
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+
+    rng = np.random.default_rng(0)
+    xy = rng.uniform([-2.4, -2.4], [3.4, 1.4], size=(200, 2))
+    origin = (cfg.terrain_center[0] - 3.0, cfg.terrain_center[1] - 2.0)
+    ours = np.asarray(terrain.height_at(jp.asarray(heights), jp.asarray(xy), origin, 0.1))
+    geomgroup = np.zeros(6, np.uint8)
+    geomgroup[0] = 1  # the terrain is in group 0; robots and payload are in 1 and 3
+    hits = []
+    for x, y in xy:
+        geomid = np.zeros(1, np.int32)
+        dist = mujoco.mj_ray(model, data, [x, y, 5.0], [0, 0, -1], geomgroup, 1, -1, geomid)
+        assert geomid[0] == index.terrain_geom
+        hits.append(5.0 - dist)
+    np.testing.assert_allclose(ours, hits, atol=1e-5)
+
+
+def test_height_at_is_jittable_and_batched():
+    heights = jp.asarray(np.random.default_rng(1).uniform(size=(5, 7)), jp.float32)
+    pts = jp.asarray(np.random.default_rng(2).uniform(0, 0.4, size=(3, 4, 2)), jp.float32)
+    eager = terrain.height_at(heights, pts, (0.0, 0.0), 0.1)
+    jitted = jax.jit(terrain.height_at, static_argnums=(2, 3))(heights, pts, (0.0, 0.0), 0.1)
+    assert eager.shape == (3, 4)
+    np.testing.assert_allclose(eager, jitted, rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [("zscale_step", 0.0), ("octaves", 0), ("gain", 1.5), ("variants", 0), ("initial_level", 5)],
+)
+def test_bad_terrain_config_names_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        terrain.TerrainConfig(zscale_max=0.1, **{field: value})

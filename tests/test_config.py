@@ -1,0 +1,43 @@
+"""Scenario configuration: loading, overrides, and clear errors."""
+
+import pytest
+
+import quadteam
+from quadteam.config import load_scenario, scenario_names
+
+
+def test_the_three_scenarios_exist():
+    assert {"straight", "curve", "terrain"} <= set(scenario_names())
+    assert load_scenario("curve").command.yaw_rate == (-0.2, -0.2)
+    assert load_scenario("terrain").terrain.num_levels == 11  # zScale 0 .. 0.5
+
+
+def test_overrides_by_name_and_by_path():
+    cfg = load_scenario("straight", payload_mass=20.0, **{"command.forward_speed": (1.0, 1.0)})
+    assert cfg.scene.payload_mass == 20.0
+    assert cfg.command.forward_speed == (1.0, 1.0)
+    assert load_scenario("straight", scene__num_agents=3).scene.num_agents == 3
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"payload_mass": -1.0}, "scene.payload_mass"),
+        ({"num_agents": 0}, "scene.num_agents"),
+        ({"episode_length": 0}, "episode_length"),
+        ({"forward_speed": (1.0, 0.5)}, "command.forward_speed"),
+        ({"zscale_max": 2.0}, "terrain.zscale_max"),
+        ({"h_min": 0.6}, "h_min"),
+        ({"min_trunk_height": -0.1}, "termination.min_trunk_height"),
+        ({"no_such_field": 1}, "no_such_field"),
+        ({"yaw_rate": 0.1}, "ambiguous"),  # a weight and a command share the name
+    ],
+)
+def test_bad_configuration_fails_at_construction_naming_the_field(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        quadteam.make_env("straight", **overrides)
+
+
+def test_unknown_scenario_is_named():
+    with pytest.raises(ValueError, match="scenario='hover' is unknown"):
+        quadteam.make_env("hover")

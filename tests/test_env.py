@@ -1,0 +1,153 @@
+"""The environment contract, physics sanity and MJX against MuJoCo C.
+
+One environment (terrain scenario, levels zScale 0, 0.05, 0.10) is compiled
+once for the session; a batch of three holds one environment per level.
+"""
+
+import jax
+import jax.numpy as jp
+import mujoco
+import numpy as np
+import pytest
+
+from quadteam import observations, scene
+from quadteam.env import mujoco_data_like
+
+LEVELS = jp.arange(3)
+PHASES = np.linspace(0.0, 2 * np.pi, 48).reshape(4, 12)
+
+
+def _wiggle(t):
+    """A deterministic, non-trivial action: every joint swings +-0.3 (x 0.5 rad)."""
+    return 0.3 * np.sin(2 * np.pi * t / 50 + PHASES)
+
+
+@pytest.fixture(scope="module")
+def batch(rough):
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    return rough.reset(keys, LEVELS)
+
+
+def test_contract_shapes_and_finiteness(rough, batch):
+    env = rough.env
+    assert (env.num_agents, env.observation_size, env.action_size) == (4, 196, 12)
+    assert isinstance(env.mj_model, mujoco.MjModel)
+    assert batch.obs.shape == (3, 4, 196)
+    assert batch.reward.shape == (3,) and batch.done.shape == (3,)
+    np.testing.assert_array_equal(batch.info["level"], LEVELS)
+    state = rough.step(batch, jp.zeros((3, 4, 12)))
+    assert state.obs.shape == (3, 4, 196)
+    assert bool(jp.all(jp.isfinite(state.obs))) and bool(jp.all(jp.isfinite(state.reward)))
+    assert set(k.split("/")[0] for k in state.metrics) == {"reward", "event", "payload"}
+    # Reward is the sum of the per-term metrics (each already weighted).
+    total = sum(v for k, v in state.metrics.items() if k.startswith("reward/"))
+    np.testing.assert_allclose(state.reward, total, rtol=1e-5, atol=1e-7)
+
+
+def test_commands_are_drawn_per_episode_within_range(rough):
+    keys = jax.random.split(jax.random.PRNGKey(5), 16)
+    states = rough.reset(keys, jp.zeros(16, jp.int32))
+    speed = np.asarray(states.info["command"][:, 0])
+    assert np.all((speed >= 0.5) & (speed <= 1.0)) and speed.std() > 0.05
+    np.testing.assert_array_equal(states.info["command"][:, 1:], 0.0)
+
+
+def test_team_stands_400_steps_on_every_level_then_truncates(rough, batch):
+    """Zero actions: nobody falls, the payload stays within a few cm, and the
+    400th step truncates the episode and resets it on the same level."""
+    env = rough.env
+    state, zero = batch, jp.zeros((3, 4, 12))
+    payload_z, trunk_h = [], []
+    for t in range(400):
+        state = rough.step(state, zero)
+        if t < 399:
+            assert not bool(jp.any(state.done)), f"episode ended early at step {t}"
+            payload_z.append(np.asarray(state.data.qpos[:, env.index.payload_qpos[2]]))
+            trunk_h.append(np.asarray(state.obs[:, :, 0]))  # own height above own terrain
+    payload_z, trunk_h = np.array(payload_z), np.array(trunk_h)
+    drift = payload_z - payload_z[0]
+    assert np.abs(drift[:, 0]).max() < 0.03  # flat ground: within 3 cm
+    assert np.abs(drift).max() < 0.06  # rough levels: the payload settles on the supports
+    assert np.abs(trunk_h - scene.STANDING_HEIGHT).max() < 0.05
+    np.testing.assert_array_equal(state.done, 1.0)
+    np.testing.assert_array_equal(state.metrics["event/truncation"], 1.0)
+    np.testing.assert_array_equal(state.info["step"], 0)
+    np.testing.assert_array_equal(state.info["level"], LEVELS)  # kept across the reset
+    np.testing.assert_allclose(state.obs[:, :, 0], scene.STANDING_HEIGHT, atol=1e-5)
+
+
+@pytest.mark.parametrize("env_index", [0, 2])
+def test_mjx_agrees_with_mujoco_c(rough, batch, env_index):
+    """The same model and actions under MJX (float32, batched) and MuJoCo C.
+
+    Stated tolerance over 50 control steps (0.5 s, 200 physics steps) of a
+    swinging gait on zScale 0 and 0.10: trunk and payload positions within
+    2 cm, joint angles within 0.1 rad.  One step from the same state agrees
+    to a millimetre.
+    """
+    env = rough.env
+    one = jax.tree.map(lambda x: x[env_index], batch)
+    data = mujoco_data_like(env, one)
+    state = batch
+    idx = env.index
+    for t in range(50):
+        a = _wiggle(t)
+        state = rough.step(state, jp.asarray(np.broadcast_to(a, (3, 4, 12)), jp.float32))
+        data.ctrl[idx.actuators.ravel()] = (scene.STANDING_POSE + 0.5 * a).ravel()
+        for _ in range(env.config.scene.n_substeps):
+            mujoco.mj_step(env.mj_model, data)
+        qpos = np.asarray(state.data.qpos[env_index])
+        if t == 0:
+            assert np.abs(qpos[idx.root_qpos[:, :3]] - data.qpos[idx.root_qpos[:, :3]]).max() < 1e-3
+    bodies = np.concatenate([idx.root_qpos[:, :3].ravel(), idx.payload_qpos[:3]])
+    assert np.abs(qpos[bodies] - data.qpos[bodies]).max() < 0.02
+    assert np.abs(qpos[idx.joint_qpos] - data.qpos[idx.joint_qpos]).max() < 0.1
+
+
+def test_nan_in_the_simulation_is_a_recorded_event(rough, batch):
+    data = batch.data
+    qvel = data.qvel.at[1, 0].set(jp.nan)
+    state = rough.step(batch.replace(data=data.replace(qvel=qvel)), jp.zeros((3, 4, 12)))
+    np.testing.assert_array_equal(state.metrics["event/nan"], [0.0, 1.0, 0.0])
+    np.testing.assert_array_equal(state.done, [0.0, 1.0, 0.0])
+    assert bool(jp.all(jp.isfinite(state.obs))) and bool(jp.all(jp.isfinite(state.reward)))
+    assert bool(jp.all(jp.isfinite(state.data.qvel)))  # the bad environment was reset
+    assert float(state.reward[1]) == 0.0
+
+
+def test_a_fallen_robot_and_a_dropped_payload_end_the_episode(rough, batch):
+    env = rough.env
+    idx = env.index
+    qpos = batch.data.qpos
+    qpos = qpos.at[0, idx.root_qpos[0, 2]].set(0.15)  # env 0: agent 0's trunk on the ground
+    qpos = qpos.at[2, idx.payload_qpos[2]].add(-0.5)  # env 2: payload half a metre low
+    state = rough.step(batch.replace(data=batch.data.replace(qpos=qpos)), jp.zeros((3, 4, 12)))
+    np.testing.assert_array_equal(state.metrics["event/fall"], [1.0, 0.0, 0.0])
+    assert float(state.metrics["event/payload_drop"][2]) == 1.0
+    np.testing.assert_array_equal(state.done, [1.0, 0.0, 1.0])
+
+
+def test_set_level_applies_at_the_next_reset(rough, batch):
+    env = rough.env
+    moved = jax.vmap(env.set_level)(batch, jp.array([2, 2, 9]))
+    np.testing.assert_array_equal(moved.info["level"], [2, 2, 2])  # clipped to the top level
+    reset = rough.reset(jax.random.split(jax.random.PRNGKey(1), 3), moved.info["level"])
+    # Standing on zScale 0.10 terrain, the trunks' world height carries its relief.
+    heights = env.terrain_heights[2]
+    assert heights.max() == pytest.approx(0.10, abs=1e-6)
+    np.testing.assert_allclose(reset.obs[:, :, 0], scene.STANDING_HEIGHT, atol=1e-5)
+
+
+def test_observation_reads_what_it_says(rough, batch):
+    env = rough.env
+    o = np.asarray(batch.obs[0])
+    # Agent 1's position in the payload frame is its vertex (-1.5, 1.5).
+    s = observations.agent_index(4, row=0, agent=1, name="p_R")
+    np.testing.assert_allclose(o[0, s], [-1.5, 1.5], atol=1e-5)
+    # Every row sees the same payload block.
+    p = observations.payload_index(4, "p")
+    np.testing.assert_allclose(o[:, p], np.broadcast_to(o[0, p], (4, 3)))
+    # Target velocity in the heading frame is the commanded forward speed.
+    v = observations.agent_index(4, row=3, agent=3, name="v_tgt")
+    np.testing.assert_allclose(o[3, v], [float(batch.info["command"][0, 0]), 0.0], atol=1e-5)
+    assert env.observation_size == o.shape[-1]

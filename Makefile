@@ -27,18 +27,18 @@ test: setup
 	$(PY) -m pytest -x -q tests
 
 lint: setup
-	$(VENV)/bin/ruff check quadteam train tests bench envs
-	$(VENV)/bin/ruff format --check quadteam train tests bench envs
+	$(VENV)/bin/ruff check quadteam train tests
+	$(VENV)/bin/ruff format --check quadteam train tests
 
 format: setup
-	$(VENV)/bin/ruff format quadteam train tests bench envs
-	$(VENV)/bin/ruff check --fix quadteam train tests bench envs
+	$(VENV)/bin/ruff format quadteam train tests
+	$(VENV)/bin/ruff check --fix quadteam train tests
 
 train: setup
 	$(PY) -m train.train --config $(CONFIG)
 
 bench: setup
-	$(PY) -m bench.env_bench --batch $(BATCH) --steps $(STEPS) --out bench/results/env_bench.json
+	$(PY) -m quadteam.benchmark --batch $(BATCH) --steps $(STEPS) --out bench/results/env_bench.local.json
 
 clean:
 	rm -rf $(VENV) .pytest_cache

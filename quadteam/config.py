@@ -65,7 +65,8 @@ class TargetConfig:
     def __post_init__(self):
         if not 0 < self.h_min <= self.h0 <= self.h_max:
             raise ValueError(
-                f"h_min={self.h_min}, h0={self.h0}, h_max={self.h_max} need 0 < h_min <= h0 <= h_max"
+                f"h_min={self.h_min}, h0={self.h0}, h_max={self.h_max}"
+                " need 0 < h_min <= h0 <= h_max"
             )
         if self.history_length < 1:
             raise ValueError(f"history_length={self.history_length} must be at least 1")
@@ -193,4 +194,5 @@ def _build(cls, tree: dict, prefix: str):
     try:
         return cls(**kwargs)
     except ValueError as e:
-        raise ValueError(f"{prefix}{e}" if prefix and not str(e).startswith(prefix) else str(e))
+        message = str(e) if not prefix or str(e).startswith(prefix) else f"{prefix}{e}"
+        raise ValueError(message) from None

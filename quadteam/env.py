@@ -158,8 +158,10 @@ class TeamEnv:
         qpos = qpos.at[idx.root_qpos[:, 2]].add(ground)
         payload_z = cfg.scene.payload_rest_height + jp.max(ground) + 0.005
         qpos = qpos.at[idx.payload_qpos[2]].set(payload_z)
-        ctrl = jp.zeros(self.mj_model.nu).at[idx.actuators.ravel()].set(
-            jp.tile(self._standing, self.num_agents)
+        ctrl = (
+            jp.zeros(self.mj_model.nu)
+            .at[idx.actuators.ravel()]
+            .set(jp.tile(self._standing, self.num_agents))
         )
         data = self._data0.replace(qpos=qpos, ctrl=ctrl)
 
@@ -310,8 +312,14 @@ class TeamEnv:
                 payload_yaw, command[:2], command[2], self._vertices
             ),
             "height": targets.height_targets(
-                kin.agent_pos[:, :2], payload_xy, kin.agent_terrain, t.h0, t.k_h,
-                self.config.scene.vertex_radius, t.h_min, t.h_max,
+                kin.agent_pos[:, :2],
+                payload_xy,
+                kin.agent_terrain,
+                t.h0,
+                t.k_h,
+                self.config.scene.vertex_radius,
+                t.h_min,
+                t.h_max,
             ),
         }
 

@@ -160,11 +160,19 @@ TERM_NAMES = tuple(f.name for f in dataclasses.fields(Weights))
 
 # Appendix B, read as the module docstring says.
 STRAIGHT = Weights(
-    vertex_track=0.05, linear_velocity=0.15, yaw_align=0.02, angle_adjust=0.01, height=0.05,
+    vertex_track=0.05,
+    linear_velocity=0.15,
+    yaw_align=0.02,
+    angle_adjust=0.01,
+    height=0.05,
     torque=5e-7,
 )
 CURVE = Weights(
-    vertex_track=0.04, linear_velocity=0.15, yaw_align=0.05, yaw_rate=0.045, height=0.06,
+    vertex_track=0.04,
+    linear_velocity=0.15,
+    yaw_align=0.05,
+    yaw_rate=0.045,
+    height=0.06,
     torque=5e-7,
 )
 TERRAIN_COSTS = Weights(foot_clearance=0.04, slip=0.005, irregular_pitch=0.1)

@@ -93,7 +93,9 @@ class SceneConfig:
         _require(self.num_agents >= 1, "num_agents", self.num_agents, "must be at least 1")
         _require(self.payload_mass > 0, "payload_mass", self.payload_mass, "must be positive")
         _require(
-            all(s > 0 for s in self.payload_size), "payload_size", self.payload_size,
+            all(s > 0 for s in self.payload_size),
+            "payload_size",
+            self.payload_size,
             "must be positive",
         )
         _require(self.vertex_radius > 0, "vertex_radius", self.vertex_radius, "must be positive")
@@ -104,15 +106,21 @@ class SceneConfig:
         _require(self.timestep > 0, "timestep", self.timestep, "must be positive")
         ratio = self.control_dt / self.timestep
         _require(
-            ratio >= 1 and abs(ratio - round(ratio)) < 1e-6, "control_dt", self.control_dt,
+            ratio >= 1 and abs(ratio - round(ratio)) < 1e-6,
+            "control_dt",
+            self.control_dt,
             f"must be a whole multiple of timestep={self.timestep}",
         )
         _require(
-            self.terrain_resolution > 0, "terrain_resolution", self.terrain_resolution,
+            self.terrain_resolution > 0,
+            "terrain_resolution",
+            self.terrain_resolution,
             "must be positive",
         )
         _require(
-            self.terrain_max_height > 0, "terrain_max_height", self.terrain_max_height,
+            self.terrain_max_height > 0,
+            "terrain_max_height",
+            self.terrain_max_height,
             "must be positive",
         )
 
@@ -223,7 +231,9 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
     friction = [cfg.friction, 0.005, 0.0001]
 
     _add_terrain(spec, cfg, ref_terrain, friction)
-    spec.worldbody.add_light(pos=[0, 0, 6], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    spec.worldbody.add_light(
+        pos=[0, 0, 6], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
+    )
 
     xml = ROBOT_XML.read_text()
     vertices = vertex_offsets(cfg.num_agents, cfg.vertex_radius)
@@ -243,14 +253,23 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
     payload.add_freejoint(name="payload_root")
     half = [0.5 * s for s in cfg.payload_size]
     payload.add_geom(
-        name="payload", type=mujoco.mjtGeom.mjGEOM_BOX, size=half, mass=cfg.payload_mass,
-        contype=2, conaffinity=0, friction=friction, solref=ref_payload,
-        rgba=[0.35, 0.45, 0.8, 0.6], group=1,
+        name="payload",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=half,
+        mass=cfg.payload_mass,
+        contype=2,
+        conaffinity=0,
+        friction=friction,
+        solref=ref_payload,
+        rgba=[0.35, 0.45, 0.8, 0.6],
+        group=1,
     )
     payload.add_site(name="payload_center")
     # Camera following the team from behind and above, for evaluation videos.
     spec.worldbody.add_camera(
-        name="chase", pos=[-7.0, -7.0, 6.0], xyaxes=[1, -1, 0, 0.45, 0.45, 0.77],
+        name="chase",
+        pos=[-7.0, -7.0, 6.0],
+        xyaxes=[1, -1, 0, 0.45, 0.45, 0.77],
         mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM,
     )
     return spec
@@ -260,13 +279,22 @@ def _add_terrain(spec: mujoco.MjSpec, cfg: SceneConfig, solref, friction) -> Non
     nrow, ncol = cfg.grid_shape
     sx, sy = 0.5 * cfg.terrain_size[0], 0.5 * cfg.terrain_size[1]
     spec.add_hfield(
-        name="terrain", size=[sx, sy, cfg.terrain_max_height, 0.1], nrow=nrow, ncol=ncol,
+        name="terrain",
+        size=[sx, sy, cfg.terrain_max_height, 0.1],
+        nrow=nrow,
+        ncol=ncol,
         userdata=[0.0] * (nrow * ncol),
     )
     spec.worldbody.add_geom(
-        name="terrain", type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname="terrain",
-        pos=[cfg.terrain_center[0], cfg.terrain_center[1], 0.0], contype=1, conaffinity=0,
-        friction=friction, solref=solref, rgba=[0.45, 0.5, 0.4, 1.0],
+        name="terrain",
+        type=mujoco.mjtGeom.mjGEOM_HFIELD,
+        hfieldname="terrain",
+        pos=[cfg.terrain_center[0], cfg.terrain_center[1], 0.0],
+        contype=1,
+        conaffinity=0,
+        friction=friction,
+        solref=solref,
+        rgba=[0.45, 0.5, 0.4, 1.0],
     )
 
 
@@ -283,7 +311,14 @@ def scene_index(model: mujoco.MjModel, num_agents: int) -> SceneIndex:
         return model.joint(name)
 
     root_qpos, root_qvel, joint_qpos, joint_qvel, acts, feet, foot_vel, trunks = (
-        [], [], [], [], [], [], [], []
+        [],
+        [],
+        [],
+        [],
+        [],
+        [],
+        [],
+        [],
     )
     for i in range(num_agents):
         p = f"a{i}_"

@@ -75,13 +75,21 @@ def _inputs(rng, num_agents=4, history=12):
         return jp.asarray(rng.normal(size=shape), jp.float32)
 
     return dict(
-        vertex_target=r(num_agents, 2), agent_xy=r(num_agents, 2),
-        velocity_target=r(num_agents, 2), agent_velocity=r(num_agents, 2),
-        payload_yaw=r(), agent_yaw=r(num_agents), yaw_rate_target=r(),
-        yaw_rate_history=r(history), yaw_error_history=r(history),
-        height_target=r(num_agents), agent_height=r(num_agents),
-        joint_torque=r(num_agents, 12), foot_height=r(num_agents, 4),
-        foot_terrain_height=r(num_agents, 4), foot_velocity=r(num_agents, 4, 3),
+        vertex_target=r(num_agents, 2),
+        agent_xy=r(num_agents, 2),
+        velocity_target=r(num_agents, 2),
+        agent_velocity=r(num_agents, 2),
+        payload_yaw=r(),
+        agent_yaw=r(num_agents),
+        yaw_rate_target=r(),
+        yaw_rate_history=r(history),
+        yaw_error_history=r(history),
+        height_target=r(num_agents),
+        agent_height=r(num_agents),
+        joint_torque=r(num_agents, 12),
+        foot_height=r(num_agents, 4),
+        foot_terrain_height=r(num_agents, 4),
+        foot_velocity=r(num_agents, 4, 3),
         foot_contact=jp.asarray(rng.integers(0, 2, size=(num_agents, 4)), jp.float32),
         agent_pitch=r(num_agents),
     )

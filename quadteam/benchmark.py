@@ -1,0 +1,128 @@
+"""``make bench``: throughput of the jitted, batched environment.
+
+For each batch size: compile seconds of ``reset`` and of a ``steps``-long
+``lax.scan`` of ``step`` under uniform random actions (reported apart), then
+the steady-state env steps per second of that scan (physics steps are
+``n_substeps`` times as many).  Prints a table and writes JSON.
+
+    python -m quadteam.benchmark --batch 1024 4096 --steps 100 --out bench.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jp
+
+from quadteam.env import TeamEnv, make_env
+
+
+def measure_env(env: TeamEnv, batch: int, steps: int, seed: int = 0, repeats: int = 2) -> dict:
+    """Compile and run ``steps`` batched env steps; returns timings."""
+    reset = jax.jit(jax.vmap(env.reset))
+
+    def rollout(state, key):
+        def body(state, key):
+            action = jax.random.uniform(
+                key, (batch, env.num_agents, env.action_size), minval=-1.0, maxval=1.0
+            )
+            state = jax.vmap(env.step)(state, action)
+            return state, state.reward
+
+        return jax.lax.scan(body, state, jax.random.split(key, steps))
+
+    key_reset, key_run = jax.random.split(jax.random.PRNGKey(seed))
+    keys = jax.random.split(key_reset, batch)
+    t0 = time.perf_counter()
+    reset_c = reset.lower(keys).compile()
+    reset_compile = time.perf_counter() - t0
+    state = jax.block_until_ready(reset_c(keys))
+
+    run = jax.jit(rollout, donate_argnums=0)
+    t0 = time.perf_counter()
+    run_c = run.lower(state, key_run).compile()
+    step_compile = time.perf_counter() - t0
+
+    state, rewards = run_c(state, key_run)  # warm-up run
+    jax.block_until_ready(rewards)
+    best = float("inf")
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        state, rewards = run_c(state, jax.random.fold_in(key_run, r))
+        jax.block_until_ready(rewards)
+        best = min(best, time.perf_counter() - t0)
+    env_steps = batch * steps
+    return {
+        "batch": batch,
+        "steps": steps,
+        "compile_reset_s": reset_compile,
+        "compile_step_scan_s": step_compile,
+        "run_s": best,
+        "env_steps_per_s": env_steps / best,
+        "physics_steps_per_s": env_steps * env.config.scene.n_substeps / best,
+        "mean_reward": float(jp.mean(rewards)),
+        "finite": bool(jp.all(jp.isfinite(rewards))),
+    }
+
+
+def machine() -> dict:
+    dev = jax.devices()[0]
+    return {
+        "platform": dev.platform,
+        "device": getattr(dev, "device_kind", str(dev)),
+        "device_count": jax.device_count(),
+        "jax": jax.__version__,
+        "python": platform.python_version(),
+        "host_cpus": _cpu_count(),
+    }
+
+
+def _cpu_count() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="straight")
+    p.add_argument("--batch", type=int, nargs="+", default=[64])
+    p.add_argument("--steps", type=int, default=50, help="env steps per timed scan")
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--out", type=Path, default=None, help="write the results as JSON")
+    args = p.parse_args(argv)
+    for b in args.batch:
+        if b < 1:
+            p.error(f"--batch {b}: must be at least 1")
+    if args.steps < 1:
+        p.error(f"--steps {args.steps}: must be at least 1")
+
+    env = make_env(args.scenario)
+    info = machine()
+    print(f"quadteam env benchmark: {args.scenario} on {info['device']} ({info['platform']})")
+    header = f"{'batch':>7} {'compile reset s':>15} {'compile step s':>14} {'env steps/s':>12}"
+    print(header + f" {'physics steps/s':>15}")
+    rows = []
+    for b in args.batch:
+        r = measure_env(env, b, args.steps, repeats=args.repeats)
+        rows.append(r)
+        print(
+            f"{b:>7} {r['compile_reset_s']:>15.1f} {r['compile_step_scan_s']:>14.1f} "
+            f"{r['env_steps_per_s']:>12.0f} {r['physics_steps_per_s']:>15.0f}",
+            flush=True,
+        )
+    result = {"machine": info, "scenario": args.scenario, "env": rows}
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"wrote {args.out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,17 @@
+"""A tiny smoke of the benchmark (the benchmark itself is `make bench`)."""
+
+import pytest
+
+from quadteam import benchmark
+
+
+def test_measure_env_reports_compile_and_throughput(rough):
+    r = benchmark.measure_env(rough.env, batch=2, steps=3, repeats=1)
+    assert r["finite"]
+    assert r["compile_step_scan_s"] > 0 and r["env_steps_per_s"] > 0
+    assert r["physics_steps_per_s"] == pytest.approx(4 * r["env_steps_per_s"])
+
+
+def test_bad_arguments_are_refused():
+    with pytest.raises(SystemExit):
+        benchmark.main(["--batch", "0"])

@@ -120,9 +120,14 @@ class TeamEnv:
         )
 
     def set_level(self, state: State, level: jax.Array) -> State:
-        """Moves an environment to terrain ``level``; it applies at the next reset."""
+        """Moves an environment to terrain ``level`` from its next episode on.
+
+        The running episode keeps its terrain: ``info["level"]`` is the
+        terrain under the team now, ``info["next_level"]`` the one the next
+        reset uses (under the adaptive curriculum the reset decides itself).
+        """
         level = jp.clip(jp.asarray(level, jp.int32), 0, self.num_levels - 1)
-        return state.replace(info={**state.info, "level": level})
+        return state.replace(info={**state.info, "next_level": level})
 
     # --- reset --------------------------------------------------------------
 
@@ -136,7 +141,7 @@ class TeamEnv:
         obs = self._observation(kin, info, jp.zeros((self.num_agents, scene.NUM_FEET)))
         metrics = {f"reward/{n}": jp.zeros(()) for n in rewards.TERM_NAMES}
         metrics.update({f"event/{n}": jp.zeros(()) for n in _EVENTS})
-        metrics.update({"payload/forward_speed": jp.zeros(()), "payload/yaw_rate": jp.zeros(())})
+        metrics.update({n: jp.zeros(()) for n in _PROGRESS})
         return State(data, obs, jp.zeros(()), jp.zeros(()), metrics, info)
 
     def _new_episode(self, rng: jax.Array, level: jax.Array) -> tuple[mjx.Data, dict]:
@@ -170,6 +175,7 @@ class TeamEnv:
             "rng": rng,
             "step": jp.zeros((), jp.int32),
             "level": level,
+            "next_level": level,
             "variant": variant,
             "command": command,
             "heading": jp.zeros(()),
@@ -225,7 +231,19 @@ class TeamEnv:
         metrics = {f"reward/{n}": weights[n] * terms[n] for n in rewards.TERM_NAMES}
         metrics.update({f"event/{n}": v for n, v in events.items()})
         forward = spatial.to_local(spatial.quat_to_mat(kin.payload_quat), kin.payload_vel)[0]
-        metrics.update({"payload/forward_speed": forward, "payload/yaw_rate": yaw_rate})
+        metrics.update(
+            {
+                "payload/forward_speed": forward,
+                "payload/yaw_rate": yaw_rate,
+                # Progress of the episode so far; read where done = 1 it is the
+                # finished episode's (the adaptive curriculum's measure).
+                "episode/distance": jp.linalg.norm(kin.payload_pos[:2]),
+                "episode/commanded_distance": (
+                    jp.linalg.norm(info["command"][:2]) * info["step"] * self.dt
+                ),
+                "terrain/level": info["level"].astype(jp.float32),
+            }
+        )
         # A non-finite simulation ends the episode with no reward and no
         # non-finite number leaking into the learner.
         reward = jp.where(finite, reward, 0.0)
@@ -243,7 +261,7 @@ class TeamEnv:
 
     def _auto_reset(self, state: State) -> State:
         rng, key_reset = jax.random.split(state.info["rng"])
-        data0, info0 = self._new_episode(key_reset, state.info["level"])
+        data0, info0 = self._new_episode(key_reset, self._level_after(state))
         kin0 = self._kinematics(data0, self.heights_at(info0["level"], info0["variant"]))
         obs0 = self._observation(kin0, info0, jp.zeros((self.num_agents, scene.NUM_FEET)))
         done = state.done > 0
@@ -259,6 +277,52 @@ class TeamEnv:
         info["truncation"] = state.info["truncation"]
         obs = jp.where(done, obs0, state.obs)
         return state.replace(data=data, obs=obs, info=info)
+
+    def _level_after(self, state: State) -> jax.Array:
+        """Terrain level of the episode that follows ``state``'s."""
+        t = self.config.terrain
+        if t.curriculum == "adaptive":
+            return terrain.adaptive_level(
+                state.info["level"],
+                state.metrics["episode/distance"],
+                state.metrics["episode/commanded_distance"],
+                self.num_levels,
+                t.promote_fraction,
+                t.demote_fraction,
+            )
+        return state.info["next_level"]
+
+    # --- checkpoints --------------------------------------------------------
+
+    def state_to_checkpoint(self, state: State) -> dict:
+        """The part of a (batched) state a checkpoint must hold to continue exactly.
+
+        Of ``mjx.Data`` only what the next ``mjx.step`` reads before
+        recomputing the rest: positions, velocities, controls, the solver's
+        warm start and time.  A few kilobytes per environment instead of the
+        whole constraint workspace.
+        """
+        d = state.data
+        data = {k: getattr(d, k) for k in _CARRIED_DATA}
+        return {
+            "data": data,
+            **{k: getattr(state, k) for k in ("obs", "reward", "done")},
+            "metrics": state.metrics,
+            "info": state.info,
+        }
+
+    def state_from_checkpoint(self, tree: dict) -> State:
+        """Inverse of :meth:`state_to_checkpoint` (batched or not)."""
+        carried = tree["data"]
+        batch_shape = carried["qpos"].shape[:-1]
+
+        def fill(**fields):
+            return self._data0.replace(**fields)
+
+        for _ in batch_shape:
+            fill = jax.vmap(fill)
+        data = fill(**carried)
+        return State(data, tree["obs"], tree["reward"], tree["done"], tree["metrics"], tree["info"])
 
     # --- what the step reads ------------------------------------------------
 
@@ -401,6 +465,15 @@ class TeamEnv:
 FOOT_CONTACT_MARGIN = 0.005
 
 _EVENTS = ("fall", "payload_drop", "payload_tilt", "nan", "truncation")
+_PROGRESS = (
+    "payload/forward_speed",
+    "payload/yaw_rate",
+    "episode/distance",
+    "episode/commanded_distance",
+    "terrain/level",
+)
+# The mjx.Data fields one step carries to the next (the rest it recomputes).
+_CARRIED_DATA = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "time")
 
 
 def make_env(scenario: str | ScenarioConfig = "straight", **overrides: Any) -> TeamEnv:

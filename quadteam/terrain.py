@@ -20,8 +20,11 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jp
 import numpy as np
+
+CURRICULA = ("fixed", "adaptive")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,6 +49,16 @@ class TerrainConfig:
     """Seed of the whole stack: same seed, same terrains."""
     initial_level: int = 0
     """Level an environment starts at."""
+    curriculum: str = "fixed"
+    """How an environment's level changes: ``fixed`` (the trainer raises every
+    environment's level on a schedule, Section III-C) or ``adaptive`` (at each
+    reset, promote an environment whose team covered ``promote_fraction`` of
+    the commanded distance, demote one that covered less than
+    ``demote_fraction``, as legged_gym does)."""
+    promote_fraction: float = 0.8
+    """Adaptive curriculum: fraction of the commanded distance that promotes."""
+    demote_fraction: float = 0.5
+    """Adaptive curriculum: fraction of the commanded distance below which to demote."""
 
     def __post_init__(self):
         checks = [
@@ -56,6 +69,12 @@ class TerrainConfig:
             ("lacunarity", self.lacunarity > 1, "must exceed 1"),
             ("gain", 0 < self.gain < 1, "must lie in (0, 1)"),
             ("variants", self.variants >= 1, "must be at least 1"),
+            ("curriculum", self.curriculum in CURRICULA, f"must be one of {CURRICULA}"),
+            (
+                "demote_fraction",
+                0 <= self.demote_fraction < self.promote_fraction,
+                "must lie in [0, promote_fraction)",
+            ),
         ]
         for name, ok, why in checks:
             if not ok:
@@ -165,3 +184,23 @@ def height_at(
     upper = z00 + fx * (z11 - z01) + fy * (z01 - z00)  # triangle (0,0) (1,1) (0,1)
     lower = z00 + fx * (z10 - z00) + fy * (z11 - z10)  # triangle (0,0) (1,0) (1,1)
     return jp.where(fy > fx, upper, lower)
+
+
+def adaptive_level(
+    level: jax.Array,
+    distance: jax.Array,
+    commanded_distance: jax.Array,
+    num_levels: int,
+    promote_fraction: float,
+    demote_fraction: float,
+) -> jax.Array:
+    """The next level of an environment whose episode just ended (legged_gym's rule).
+
+    Promote when the team covered at least ``promote_fraction`` of the
+    commanded distance, demote when it covered less than ``demote_fraction``;
+    levels stay in ``[0, num_levels - 1]``.  All arguments ``[...]``.
+    """
+    up = distance >= promote_fraction * commanded_distance
+    down = distance < demote_fraction * commanded_distance
+    step = jp.where(up, 1, jp.where(down, -1, 0))
+    return jp.clip(level + step, 0, num_levels - 1).astype(level.dtype)

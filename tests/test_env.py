@@ -38,7 +38,8 @@ def test_contract_shapes_and_finiteness(rough, batch):
     state = rough.step(batch, jp.zeros((3, 4, 12)))
     assert state.obs.shape == (3, 4, 196)
     assert bool(jp.all(jp.isfinite(state.obs))) and bool(jp.all(jp.isfinite(state.reward)))
-    assert set(k.split("/")[0] for k in state.metrics) == {"reward", "event", "payload"}
+    namespaces = {k.split("/")[0] for k in state.metrics}
+    assert namespaces == {"reward", "event", "payload", "episode", "terrain"}
     # Reward is the sum of the per-term metrics (each already weighted).
     total = sum(v for k, v in state.metrics.items() if k.startswith("reward/"))
     np.testing.assert_allclose(state.reward, total, rtol=1e-5, atol=1e-7)
@@ -130,12 +131,30 @@ def test_a_fallen_robot_and_a_dropped_payload_end_the_episode(rough, batch):
 def test_set_level_applies_at_the_next_reset(rough, batch):
     env = rough.env
     moved = jax.vmap(env.set_level)(batch, jp.array([2, 2, 9]))
-    np.testing.assert_array_equal(moved.info["level"], [2, 2, 2])  # clipped to the top level
-    reset = rough.reset(jax.random.split(jax.random.PRNGKey(1), 3), moved.info["level"])
-    # Standing on zScale 0.10 terrain, the trunks' world height carries its relief.
-    heights = env.terrain_heights[2]
-    assert heights.max() == pytest.approx(0.10, abs=1e-6)
-    np.testing.assert_allclose(reset.obs[:, :, 0], scene.STANDING_HEIGHT, atol=1e-5)
+    np.testing.assert_array_equal(moved.info["next_level"], [2, 2, 2])  # clipped to the top
+    np.testing.assert_array_equal(moved.info["level"], LEVELS)  # this episode keeps its ground
+    state = rough.step(moved, jp.zeros((3, 4, 12)))
+    np.testing.assert_array_equal(state.info["level"], LEVELS)
+    # Make the next step the episode's last: the reset then moves to level 2.
+    last = env.config.episode_length - 1
+    state = state.replace(info={**state.info, "step": jp.full(3, last, jp.int32)})
+    state = rough.step(state, jp.zeros((3, 4, 12)))
+    np.testing.assert_array_equal(state.done, 1.0)
+    np.testing.assert_array_equal(state.info["level"], [2, 2, 2])
+    # The new episode stands on zScale 0.10 terrain, each trunk 0.49 m above it.
+    assert env.terrain_heights[2].max() == pytest.approx(0.10, abs=1e-6)
+    np.testing.assert_allclose(state.obs[:, :, 0], scene.STANDING_HEIGHT, atol=1e-5)
+
+
+def test_checkpointed_state_steps_exactly_like_the_original(rough, batch):
+    env = rough.env
+    state = rough.step(batch, jp.asarray(np.broadcast_to(_wiggle(0), (3, 4, 12)), jp.float32))
+    restored = env.state_from_checkpoint(env.state_to_checkpoint(state))
+    action = jp.asarray(np.broadcast_to(_wiggle(1), (3, 4, 12)), jp.float32)
+    a, b = rough.step(state, action), rough.step(restored, action)
+    np.testing.assert_array_equal(a.data.qpos, b.data.qpos)
+    np.testing.assert_array_equal(a.obs, b.obs)
+    np.testing.assert_array_equal(a.reward, b.reward)
 
 
 def test_observation_reads_what_it_says(rough, batch):

@@ -96,3 +96,12 @@ def test_height_at_is_jittable_and_batched():
 def test_bad_terrain_config_names_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         terrain.TerrainConfig(zscale_max=0.1, **{field: value})
+
+
+def test_adaptive_level_promotes_and_demotes():
+    level = jp.array([0, 3, 3, 3, 10])
+    distance = jp.array([4.0, 4.0, 3.0, 1.0, 4.0])
+    commanded = jp.full(5, 4.0)
+    # >= 80 % promotes (capped at the top level 10), < 50 % demotes, else stays.
+    out = terrain.adaptive_level(level, distance, commanded, 11, 0.8, 0.5)
+    np.testing.assert_array_equal(out, [1, 4, 3, 2, 10])

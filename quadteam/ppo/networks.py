@@ -1,0 +1,159 @@
+"""Policy and value networks, and the three ways to lay them over the team.
+
+Table I: MLPs of [128, 256, 256] units with LeakyReLU; a Gaussian policy
+whose mean is the MLP's output and whose standard deviation is a learned,
+state-independent parameter per action dimension.
+
+A *layout* decides how networks map onto agents (Section III-B), with one
+code path for all three:
+
+* ``decentralized`` (the paper's method): one policy tree and one value tree
+  per agent, stacked on a leading agent axis ``A`` and applied with
+  ``jax.vmap``; agent ``i``'s networks read observation row ``i``.
+* ``centralized`` (the paper's baseline): one network reads row 0 (the
+  canonical team order) and outputs all ``A * 12`` joint targets; one value.
+* ``shared``: one tree applied to every agent, with the agent's one-hot
+  index appended to its observation (JaxMARL / Mava parameter sharing).
+
+Every layout returns actions as ``[..., A, 12]`` and values as ``[..., G]``,
+where ``G`` is the number of *learners*: ``A`` for decentralized and shared
+(each agent's own value and PPO ratio), 1 for centralized.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jp
+
+LAYOUTS = ("decentralized", "centralized", "shared")
+
+
+class MLP(nn.Module):
+    """Dense layers with LeakyReLU between them; linear output."""
+
+    hidden: Sequence[int]
+    out: int
+    out_scale: float = 1.0
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for width in self.hidden:
+            x = nn.leaky_relu(nn.Dense(width, kernel_init=nn.initializers.orthogonal(2**0.5))(x))
+        return nn.Dense(self.out, kernel_init=nn.initializers.orthogonal(self.out_scale))(x)
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+    """Sizes of the policy and value MLPs (Table I)."""
+
+    hidden: tuple[int, ...] = (128, 256, 256)
+    """Hidden units per layer (Table I: [128, 256, 256])."""
+    init_std: float = 1.0
+    """Initial standard deviation of the Gaussian policy."""
+
+    def __post_init__(self):
+        if not self.hidden or min(self.hidden) < 1:
+            raise ValueError(f"hidden={self.hidden} needs at least one layer of >= 1 unit")
+        if not self.init_std > 0:
+            raise ValueError(f"init_std={self.init_std} must be positive")
+
+
+class TeamNetworks:
+    """Policy and value networks of one layout.
+
+    Params are ``{"policy": {"mlp": ..., "log_std": ...}, "value": {"mlp": ...}}``;
+    under ``decentralized`` every leaf has a leading axis ``A``.
+    """
+
+    def __init__(
+        self, layout: str, num_agents: int, obs_size: int, action_size: int, cfg: NetworkConfig
+    ):
+        if layout not in LAYOUTS:
+            raise ValueError(f"policy={layout!r} is unknown; choose one of {', '.join(LAYOUTS)}")
+        self.layout = layout
+        self.num_agents = num_agents
+        self.obs_size = obs_size
+        self.action_size = action_size
+        self.cfg = cfg
+        self.num_groups = 1 if layout == "centralized" else num_agents
+        out = action_size * (num_agents if layout == "centralized" else 1)
+        self._policy = MLP(cfg.hidden, out, out_scale=0.01)
+        self._value = MLP(cfg.hidden, 1, out_scale=1.0)
+        self._in_size = obs_size + (num_agents if layout == "shared" else 0)
+        self._out = out
+
+    # --- parameters ---------------------------------------------------------
+
+    def init(self, key: jax.Array) -> dict:
+        if self.layout == "decentralized":
+            return jax.vmap(self._init_one)(jax.random.split(key, self.num_agents))
+        return self._init_one(key)
+
+    def _init_one(self, key: jax.Array) -> dict:
+        key_pi, key_v = jax.random.split(key)
+        x = jp.zeros((self._in_size,))
+        log_std = jp.full((self._out,), jp.log(self.cfg.init_std))
+        return {
+            "policy": {"mlp": self._policy.init(key_pi, x), "log_std": log_std},
+            "value": {"mlp": self._value.init(key_v, x)},
+        }
+
+    # --- forward ------------------------------------------------------------
+
+    def _inputs(self, obs: jax.Array) -> jax.Array:
+        """Observation ``[..., A, O]`` -> network input ``[..., A, I]`` or ``[..., I]``."""
+        if self.layout == "centralized":
+            return obs[..., 0, :]
+        if self.layout == "shared":
+            eye = jp.broadcast_to(jp.eye(self.num_agents), (*obs.shape[:-1], self.num_agents))
+            return jp.concatenate([obs, eye], axis=-1)
+        return obs
+
+    def _apply(self, module: nn.Module, params: dict, x: jax.Array) -> jax.Array:
+        if self.layout == "decentralized":
+            # The agent axis of params meets the agent axis (-2) of x.
+            return jax.vmap(module.apply, in_axes=(0, x.ndim - 2), out_axes=x.ndim - 2)(params, x)
+        return module.apply(params, x)
+
+    def policy(self, params: dict, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Gaussian mean and std, each ``[..., A, action_size]``."""
+        p = params["policy"]
+        mean = self._apply(self._policy, p["mlp"], self._inputs(obs))
+        log_std = p["log_std"]  # [A, out] (decentralized) or [out]
+        if self.layout == "centralized":
+            shape = (*mean.shape[:-1], self.num_agents, self.action_size)
+            mean = mean.reshape(shape)
+            log_std = log_std.reshape(self.num_agents, self.action_size)
+        return mean, jp.broadcast_to(jp.exp(log_std), mean.shape)
+
+    def value(self, params: dict, obs: jax.Array) -> jax.Array:
+        """State value of each learner, ``[..., G]``."""
+        return self._apply(self._value, params["value"]["mlp"], self._inputs(obs))[..., 0]
+
+    def group(self, per_agent: jax.Array) -> jax.Array:
+        """Per-agent values ``[..., A]`` -> per-learner ``[..., G]`` (sums for centralized)."""
+        if self.layout == "centralized":
+            return jp.sum(per_agent, axis=-1, keepdims=True)
+        return per_agent
+
+
+def gaussian_log_prob(mean: jax.Array, std: jax.Array, x: jax.Array) -> jax.Array:
+    """Log density of a diagonal Gaussian, summed over the last axis: ``[..., n]`` -> ``[...]``."""
+    z = (x - mean) / std
+    return jp.sum(-0.5 * z * z - jp.log(std) - 0.5 * jp.log(2 * jp.pi), axis=-1)
+
+
+def gaussian_entropy(std: jax.Array) -> jax.Array:
+    """Entropy of a diagonal Gaussian, summed over the last axis."""
+    return jp.sum(jp.log(std) + 0.5 * jp.log(2 * jp.pi * jp.e), axis=-1)
+
+
+def gaussian_kl(mean_p, std_p, mean_q, std_q) -> jax.Array:
+    """KL(p || q) of diagonal Gaussians, summed over the last axis."""
+    var_p, var_q = std_p**2, std_q**2
+    kl = jp.log(std_q / std_p) + (var_p + (mean_p - mean_q) ** 2) / (2 * var_q) - 0.5
+    return jp.sum(kl, axis=-1)

@@ -137,7 +137,7 @@ def load_scenario(name: str, **overrides: Any) -> ScenarioConfig:
     tree["name"] = name
     for key, value in overrides.items():
         _set_path(tree, _resolve(key), value)
-    return _build(ScenarioConfig, tree, "")
+    return from_dict(ScenarioConfig, tree)
 
 
 def _leaf_paths(cls, prefix: str = "") -> dict[str, list[str]]:
@@ -176,7 +176,8 @@ def _set_path(tree: dict, path: str, value: Any) -> None:
     tree[leaf] = value
 
 
-def _build(cls, tree: dict, prefix: str):
+def from_dict(cls, tree: dict, prefix: str = ""):
+    """Builds dataclass ``cls`` from a nested dict (as ``dataclasses.asdict`` writes it)."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(tree) - names
@@ -186,9 +187,10 @@ def _build(cls, tree: dict, prefix: str):
     for key, value in tree.items():
         typ = hints[key]
         if dataclasses.is_dataclass(typ):
-            kwargs[key] = _build(typ, value, f"{prefix}{key}.")
+            kwargs[key] = from_dict(typ, value, f"{prefix}{key}.")
         elif typing.get_origin(typ) is tuple:
-            kwargs[key] = tuple(float(v) for v in value)
+            kind = int if typing.get_args(typ)[0] is int else float
+            kwargs[key] = tuple(kind(v) for v in value)
         else:
             kwargs[key] = value
     try:

@@ -303,7 +303,7 @@ class TeamEnv:
         whole constraint workspace.
         """
         d = state.data
-        data = {k: getattr(d, k) for k in _CARRIED_DATA}
+        data = {k: getattr(d, k) for k in _CARRIED_DATA if getattr(d, k).size}
         return {
             "data": data,
             **{k: getattr(state, k) for k in ("obs", "reward", "done")},
@@ -313,7 +313,7 @@ class TeamEnv:
 
     def state_from_checkpoint(self, tree: dict) -> State:
         """Inverse of :meth:`state_to_checkpoint` (batched or not)."""
-        carried = tree["data"]
+        carried = tree["data"]  # empty fields (act, for a model without it) left out
         batch_shape = carried["qpos"].shape[:-1]
 
         def fill(**fields):

@@ -1,0 +1,356 @@
+"""Multi-tree PPO: one jitted training iteration, composed of small pure steps.
+
+``make_train(env, cfg)`` returns ``(init, iteration)``.  ``init(key)`` builds
+the :class:`TrainState`; ``iteration(state) -> (state, metrics)`` is one
+jitted PPO iteration:
+
+1. fixed terrain curriculum: every ``curriculum_every`` iterations zScale
+   rises one level (Section III-C), from the next episode on;
+2. rollout: ``unroll_length`` steps of every environment (``lax.scan``);
+3. GAE with the shared reward and each learner's own value;
+4. ``num_epochs`` epochs of ``num_minibatches`` minibatch Adam steps, the
+   gradient clipped per parameter tree (each agent's own norm under the
+   decentralized layout, so no agent's gradient scales another's);
+5. the observation statistics absorb the rollout (after the update, so the
+   update's log-probabilities match the ones the policy acted with).
+
+Data parallelism: the environment batch is sharded over all local devices
+(``jax.sharding``) and parameters are replicated; minibatches are cut within
+each device's share, so only gradients cross devices.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jp
+import numpy as np
+import optax
+from flax import struct
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from quadteam.ppo import losses
+from quadteam.ppo.networks import (
+    LAYOUTS,
+    NetworkConfig,
+    TeamNetworks,
+    gaussian_entropy,
+    gaussian_log_prob,
+)
+from quadteam.ppo.normalizer import RunningStats, init_stats, normalize, update_stats
+from quadteam.ppo.rollout import EpisodeStats, init_episode_stats, make_policy, rollout
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """How PPO learns.  Defaults are Table I where the paper gives a value."""
+
+    policy: str = "decentralized"
+    """Network layout: decentralized (paper), centralized (baseline) or shared."""
+    num_envs: int = 4096
+    """Environments stepped in parallel (each holds a team of four)."""
+    unroll_length: int = 25
+    """Steps per environment per iteration."""
+    num_minibatches: int = 4
+    """Minibatches per epoch."""
+    num_epochs: int = 4
+    """Epochs over each rollout (Table I: 4)."""
+    num_iterations: int = 500
+    """Training iterations."""
+    discount: float = 0.996
+    """gamma (Table I)."""
+    gae_lambda: float = 0.95
+    """GAE lambda (Table I)."""
+    learning_rate: float = 5e-4
+    """Adam step size (Table I)."""
+    clip_epsilon: float = 0.2
+    """PPO clip parameter (Table I)."""
+    vf_coefficient: float = 0.5
+    """Weight of the value loss."""
+    entropy_cost: float = 0.005
+    """Weight of the entropy bonus."""
+    max_grad_norm: float = 1.0
+    """Gradient clipping, per parameter tree."""
+    reward_scaling: float = 1.0
+    """Multiplier of the shared reward inside the loss."""
+    normalize_observations: bool = True
+    """Running mean/std normalization of observations."""
+    network: NetworkConfig = NetworkConfig()
+    curriculum_every: int = 200
+    """Iterations per zScale level under the fixed curriculum (Section III-C:
+    200); 0 keeps the initial level.  Ignored by the adaptive curriculum."""
+    seed: int = 0
+    """Seed of parameters, environments and sampling."""
+    checkpoint_every: int = 50
+    """Iterations between checkpoints (and one at the end)."""
+    keep_checkpoints: int = 3
+    """Checkpoints kept; older ones are deleted."""
+    log_every: int = 1
+    """Iterations between metric records."""
+
+    def __post_init__(self):
+        positive = (
+            "num_envs", "unroll_length", "num_minibatches", "num_epochs", "num_iterations",
+            "learning_rate", "checkpoint_every", "keep_checkpoints", "log_every",
+        )  # fmt: skip
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}={getattr(self, name)} must be positive")
+        if self.policy not in LAYOUTS:
+            raise ValueError(f"policy={self.policy!r} is unknown; choose one of {LAYOUTS}")
+        for name in ("discount", "gae_lambda"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"{name}={getattr(self, name)} must lie in [0, 1]")
+        if not 0 < self.clip_epsilon < 1:
+            raise ValueError(f"clip_epsilon={self.clip_epsilon} must lie in (0, 1)")
+        if self.curriculum_every < 0:
+            raise ValueError(f"curriculum_every={self.curriculum_every} must be >= 0")
+        if self.max_grad_norm <= 0:
+            raise ValueError(f"max_grad_norm={self.max_grad_norm} must be positive")
+
+    @property
+    def env_steps_per_iteration(self) -> int:
+        return self.num_envs * self.unroll_length
+
+
+@struct.dataclass
+class TrainState:
+    """Everything training needs to continue: what a checkpoint holds."""
+
+    params: dict
+    opt_state: Any
+    normalizer: RunningStats
+    env_state: Any
+    episodes: EpisodeStats
+    key: jax.Array
+    iteration: jax.Array  # [] int32
+
+
+def make_networks(env: Any, cfg: TrainConfig) -> TeamNetworks:
+    return TeamNetworks(
+        cfg.policy, env.num_agents, env.observation_size, env.action_size, cfg.network
+    )
+
+
+def mesh_for(num_envs: int) -> Mesh:
+    """A 1-D mesh over the local devices that evenly divide the batch."""
+    devices = jax.local_devices()
+    if num_envs % len(devices):
+        raise ValueError(
+            f"num_envs={num_envs} must be a multiple of the {len(devices)} local devices"
+        )
+    return Mesh(np.array(devices), ("batch",))
+
+
+def clip_grads(grads: dict, max_norm: float, per_tree_axis: bool) -> tuple[dict, jax.Array]:
+    """Clips by global norm; with ``per_tree_axis`` each slice of the leading axis alone.
+
+    Returns the clipped gradients and the norm(s) before clipping.
+    """
+    leaves = jax.tree.leaves(grads)
+    if per_tree_axis:
+        sq = sum(jp.sum(jp.square(g.reshape(g.shape[0], -1)), axis=1) for g in leaves)
+    else:
+        sq = sum(jp.sum(jp.square(g)) for g in leaves)
+    norm = jp.sqrt(sq)
+    scale = jp.minimum(1.0, max_norm / (norm + 1e-6))
+
+    def apply(g):
+        s = scale.reshape((-1,) + (1,) * (g.ndim - 1)) if per_tree_axis else scale
+        return g * s
+
+    return jax.tree.map(apply, grads), norm
+
+
+class Trainer(NamedTuple):
+    """What :func:`make_train` builds."""
+
+    init: Callable[[jax.Array], TrainState]
+    """``init(key)``: a fresh, sharded training state."""
+    iteration: Callable[[TrainState], tuple[TrainState, dict]]
+    """One jitted PPO iteration (donates its input)."""
+    shard: Callable[[TrainState], TrainState]
+    """Places a state: environments split over devices, the rest replicated."""
+    nets: TeamNetworks
+
+
+def make_train(env: Any, cfg: TrainConfig) -> Trainer:
+    """Builds the PPO trainer of ``cfg`` for ``env`` (see the module docstring)."""
+    nets = make_networks(env, cfg)
+    optimizer = optax.adam(cfg.learning_rate)
+    mesh = mesh_for(cfg.num_envs)
+    num_devices = mesh.devices.size
+    per_device = cfg.num_envs // num_devices
+    samples_per_device = per_device * cfg.unroll_length
+    if samples_per_device % cfg.num_minibatches:
+        raise ValueError(
+            f"num_envs / devices x unroll_length = {samples_per_device} must be a multiple of "
+            f"num_minibatches={cfg.num_minibatches}"
+        )
+    batch_sharding = NamedSharding(mesh, PartitionSpec("batch"))
+    replicated = NamedSharding(mesh, PartitionSpec())
+    per_agent_clip = cfg.policy == "decentralized"
+    num_levels = getattr(env, "num_levels", 1)
+    fixed_curriculum = (
+        num_levels > 1
+        and cfg.curriculum_every > 0
+        and getattr(env.config.terrain, "curriculum", "fixed") == "fixed"
+    )
+
+    def shard(state: TrainState) -> TrainState:
+        def put(x, sharding):
+            return jax.device_put(x, sharding)
+
+        return state.replace(
+            params=jax.tree.map(lambda x: put(x, replicated), state.params),
+            opt_state=jax.tree.map(lambda x: put(x, replicated), state.opt_state),
+            normalizer=jax.tree.map(lambda x: put(x, replicated), state.normalizer),
+            env_state=jax.tree.map(lambda x: put(x, batch_sharding), state.env_state),
+            episodes=jax.tree.map(lambda x: put(x, batch_sharding), state.episodes),
+            key=put(state.key, replicated),
+            iteration=put(state.iteration, replicated),
+        )
+
+    def init(key: jax.Array) -> TrainState:
+        key, key_params, key_envs = jax.random.split(key, 3)
+        params = nets.init(key_params)
+        env_keys = jax.random.split(key_envs, cfg.num_envs)
+        env_state = jax.jit(jax.vmap(env.reset))(env_keys)
+        state = TrainState(
+            params=params,
+            opt_state=optimizer.init(params),
+            normalizer=init_stats((env.num_agents, env.observation_size)),
+            env_state=env_state,
+            episodes=init_episode_stats(cfg.num_envs),
+            key=key,
+            iteration=jp.zeros((), jp.int32),
+        )
+        return shard(state)
+
+    def preprocessor(stats: RunningStats):
+        if cfg.normalize_observations:
+            return lambda obs: normalize(stats, obs)
+        return lambda obs: obs
+
+    def loss_fn(params, stats, batch):
+        obs_n = preprocessor(stats)(batch["obs"])
+        mean, std = nets.policy(params, obs_n)
+        log_prob = nets.group(gaussian_log_prob(mean, std, batch["action"]))
+        entropy = nets.group(gaussian_entropy(std))
+        values = nets.value(params, obs_n)
+        x = losses.LossInputs(
+            log_prob=log_prob,
+            behaviour_log_prob=batch["log_prob"],
+            advantages=batch["advantages"],
+            values=values,
+            value_targets=batch["targets"],
+            entropy=entropy,
+        )
+        return losses.ppo_loss(x, cfg.clip_epsilon, cfg.vf_coefficient, cfg.entropy_cost)
+
+    def sgd_step(carry, batch):
+        params, opt_state, stats = carry
+        grads, metrics = jax.grad(loss_fn, has_aux=True)(params, stats, batch)
+        grads, norm = clip_grads(grads, cfg.max_grad_norm, per_agent_clip)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        params = optax.apply_updates(params, updates)
+        metrics["loss/grad_norm"] = jp.mean(norm)
+        return (params, opt_state, stats), metrics
+
+    def epoch(carry, key, data):
+        # data leaves: [D, N_d, ...]; shuffle within each device's share.
+        perm = jax.random.permutation(key, samples_per_device)
+        size = samples_per_device // cfg.num_minibatches
+
+        def minibatch(i):
+            idx = jax.lax.dynamic_slice_in_dim(perm, i * size, size)
+            return jax.tree.map(lambda x: x[:, idx].reshape(-1, *x.shape[2:]), data)
+
+        return jax.lax.scan(
+            lambda c, i: sgd_step(c, minibatch(i)), carry, jp.arange(cfg.num_minibatches)
+        )
+
+    def to_device_major(x):
+        # [T, B, ...] -> [D, (B/D) * T, ...]: each device's samples stay on it.
+        x = jp.swapaxes(x, 0, 1)  # [B, T, ...]
+        return x.reshape(num_devices, samples_per_device, *x.shape[2:])
+
+    def iteration(state: TrainState) -> tuple[TrainState, dict]:
+        key, key_roll, key_sgd = jax.random.split(state.key, 3)
+        env_state = state.env_state
+        if fixed_curriculum:
+            start = env.config.terrain.initial_level
+            level = jp.minimum(start + state.iteration // cfg.curriculum_every, num_levels - 1)
+            env_state = jax.vmap(env.set_level, in_axes=(0, None))(env_state, level)
+        stats = state.normalizer
+        prep = preprocessor(stats)
+        policy = make_policy(nets, state.params, prep)
+        env_state, episodes, traj, finished = rollout(
+            env, policy, env_state, state.episodes, key_roll, cfg.unroll_length
+        )
+        values = nets.value(state.params, prep(traj.obs))  # [T, B, G]
+        bootstrap = nets.value(state.params, prep(env_state.obs))  # [B, G]
+        termination = traj.done * (1.0 - traj.truncation)
+        targets, advantages = losses.compute_gae(
+            traj.truncation, termination, traj.reward * cfg.reward_scaling, values, bootstrap,
+            cfg.gae_lambda, cfg.discount,
+        )  # fmt: skip
+
+        data = {
+            "obs": traj.obs,
+            "action": traj.action,
+            "log_prob": traj.log_prob,
+            "advantages": advantages,
+            "targets": targets,
+        }
+        data = jax.tree.map(to_device_major, data)
+        (params, opt_state, _), sgd_metrics = jax.lax.scan(
+            lambda c, k: epoch(c, k, data),
+            (state.params, state.opt_state, stats),
+            jax.random.split(key_sgd, cfg.num_epochs),
+        )
+        normalizer = state.normalizer
+        if cfg.normalize_observations:
+            normalizer = update_stats(normalizer, traj.obs.reshape(-1, *traj.obs.shape[2:]))
+
+        metrics = {k: jp.mean(v) for k, v in sgd_metrics.items()}
+        metrics.update(_rollout_metrics(traj, finished, env_state, num_levels))
+        metrics["loss/explained_variance"] = losses.explained_variance(values, targets)
+        new_state = TrainState(
+            params=params,
+            opt_state=opt_state,
+            normalizer=normalizer,
+            env_state=env_state,
+            episodes=episodes,
+            key=key,
+            iteration=state.iteration + 1,
+        )
+        return new_state, metrics
+
+    return Trainer(init, jax.jit(iteration, donate_argnums=0), shard, nets)
+
+
+def _rollout_metrics(traj, finished, env_state, num_levels: int) -> dict[str, jax.Array]:
+    done = traj.done
+    n_done = jp.sum(done)
+    out = {
+        "episode/return": jp.sum(finished["finished_return"] * done) / jp.maximum(n_done, 1),
+        "episode/length": jp.sum(finished["finished_length"] * done) / jp.maximum(n_done, 1),
+        "episode/count": n_done,
+        "reward/total": jp.mean(traj.reward),
+    }
+    for name, v in traj.metrics.items():
+        if name.startswith(("reward/", "payload/")):
+            out[name] = jp.mean(v)
+        elif name.startswith("event/"):
+            out[name] = jp.sum(v)  # how many episodes ended this way
+    levels = env_state.info.get("level") if isinstance(env_state.info, dict) else None
+    if levels is not None:
+        hist = jp.sum(jax.nn.one_hot(levels, num_levels), axis=0)
+        out["curriculum/level_mean"] = jp.mean(levels.astype(jp.float32))
+        out["curriculum/level_max"] = jp.max(levels).astype(jp.float32)
+        out["curriculum/level_hist"] = hist
+    return out

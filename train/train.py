@@ -1,0 +1,131 @@
+"""Train a team: ``python -m train.train --config cpu [--field value ...]``.
+
+Every field of :class:`quadteam.ppo.train.TrainConfig` is a flag
+(``--num_envs 64``, ``--policy centralized``); scenario fields are set with
+``--env NAME=VALUE`` (``--env payload_mass=10 --env forward_speed=0.5,1.0``).
+A config file (``train/configs/<name>.toml``) gives the starting values.
+``--resume RUN_DIR`` continues a run from its latest checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import quadteam
+from quadteam.config import load_scenario
+from quadteam.ppo import runner
+from quadteam.ppo.networks import NetworkConfig
+from quadteam.ppo.train import TrainConfig
+
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+
+
+def _parse_value(text: str):
+    """'1.5' -> 1.5, '0.5,1.0' -> (0.5, 1.0), 'true' -> True, else the string."""
+    if "," in text:
+        return tuple(_parse_value(t) for t in text.split(","))
+    low = text.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def _flag_type(field: dataclasses.Field):
+    if field.type in ("bool", bool):
+        return lambda s: _parse_value(s) is True
+    return {"int": int, "float": float, "str": str}.get(str(field.type), str)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--config", default="cpu", help="train/configs/<name>.toml or a path")
+    p.add_argument("--scenario", default=None, help="straight, curve or terrain")
+    p.add_argument("--run-dir", type=Path, default=None, help="default runs/<scenario>-<time>")
+    p.add_argument("--resume", type=Path, default=None, help="continue this run directory")
+    p.add_argument("--env", action="append", default=[], metavar="NAME=VALUE")
+    p.add_argument("--hidden", default=None, help="network widths, e.g. 128,256,256")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    for f in dataclasses.fields(TrainConfig):
+        if f.name == "network":
+            continue
+        p.add_argument(
+            f"--{f.name}", type=_flag_type(f), default=None, help=f"(TrainConfig.{f.name})"
+        )
+    return p
+
+
+def _read_config(name: str) -> dict:
+    path = Path(name) if name.endswith(".toml") else CONFIG_DIR / f"{name}.toml"
+    if not path.exists():
+        known = ", ".join(sorted(p.stem for p in CONFIG_DIR.glob("*.toml")))
+        raise SystemExit(f"--config {name}: no such config ({known})")
+    with path.open("rb") as f:
+        return tomllib.load(f)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.resume is not None:
+            scenario_cfg, train_cfg = runner.load_config(args.resume)
+            overrides = {
+                f.name: getattr(args, f.name)
+                for f in dataclasses.fields(TrainConfig)
+                if f.name != "network" and getattr(args, f.name) is not None
+            }
+            train_cfg = dataclasses.replace(train_cfg, **overrides)
+            env = quadteam.make_env(scenario_cfg)
+            return runner.train(
+                env, train_cfg, args.resume, resume=True, progress=not args.no_progress
+            )
+
+        file_cfg = _read_config(args.config)
+        scenario = args.scenario or file_cfg.get("scenario", "straight")
+        env_overrides = dict(file_cfg.get("env", {}))
+        for item in args.env:
+            if "=" not in item:
+                raise SystemExit(f"--env {item!r}: expected NAME=VALUE")
+            name, value = item.split("=", 1)
+            env_overrides[name.strip()] = _parse_value(value.strip())
+        fields = dict(file_cfg.get("train", {}))
+        for f in dataclasses.fields(TrainConfig):
+            if f.name != "network" and getattr(args, f.name) is not None:
+                fields[f.name] = getattr(args, f.name)
+        net = dict(file_cfg.get("network", {}))
+        if args.hidden:
+            net["hidden"] = tuple(int(h) for h in args.hidden.split(","))
+        if "hidden" in net:
+            net["hidden"] = tuple(net["hidden"])
+        train_cfg = TrainConfig(**fields, network=NetworkConfig(**net))
+        env = quadteam.make_env(load_scenario(scenario, **env_overrides))
+    except (ValueError, TypeError, FileNotFoundError) as e:
+        raise SystemExit(f"error: {e}") from None
+
+    run_dir = (
+        args.run_dir
+        or Path("runs") / f"{scenario}-{train_cfg.policy}-{time.strftime('%Y%m%d-%H%M%S')}"
+    )
+    print(f"run directory: {run_dir}", flush=True)
+    last = runner.train(env, train_cfg, run_dir, progress=not args.no_progress)
+    print(
+        f"done: {last.get('iteration')} iterations, {last.get('env_steps')} env steps, "
+        f"return {last.get('episode/return', float('nan')):.3f}, "
+        f"{last.get('perf/steps_per_s', 0):.0f} env steps/s, "
+        f"compile {last.get('perf/compile_s', 0):.1f} s",
+        flush=True,
+    )
+    return last
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

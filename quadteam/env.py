@@ -109,6 +109,10 @@ class TeamEnv:
         """The MJX model with the heightfield of terrain ``(level, variant)``."""
         return self.mjx_model.replace(hfield_data=self._hfield_data[level, variant])
 
+    def use_terrain(self, level: int, variant: int) -> None:
+        """Puts terrain ``(level, variant)`` into ``mj_model`` (for MuJoCo C and rendering)."""
+        self.mj_model.hfield_data[:] = np.asarray(self._hfield_data[level, variant])
+
     def heights_at(self, level: jax.Array, variant: jax.Array) -> jax.Array:
         """``[nrow, ncol]`` terrain heights of ``(level, variant)``."""
         return self._heights[level, variant]
@@ -496,8 +500,7 @@ def mujoco_data_like(env: TeamEnv, state: State) -> mujoco.MjData:
     Sets ``env.mj_model``'s heightfield to the state's terrain, so MuJoCo C
     steps the same scene MJX does.
     """
-    level, variant = int(state.info["level"]), int(state.info["variant"])
-    env.mj_model.hfield_data[:] = np.asarray(env._hfield_data[level, variant])
+    env.use_terrain(int(state.info["level"]), int(state.info["variant"]))
     d = mujoco.MjData(env.mj_model)
     d.qpos[:] = np.asarray(state.data.qpos)
     d.qvel[:] = np.asarray(state.data.qvel)

@@ -132,7 +132,8 @@ class TeamNetworks:
 
     def value(self, params: dict, obs: jax.Array) -> jax.Array:
         """State value of each learner, ``[..., G]``."""
-        return self._apply(self._value, params["value"]["mlp"], self._inputs(obs))[..., 0]
+        out = self._apply(self._value, params["value"]["mlp"], self._inputs(obs))
+        return out if self.layout == "centralized" else out[..., 0]  # [..., 1] or [..., A]
 
     def group(self, per_agent: jax.Array) -> jax.Array:
         """Per-agent values ``[..., A]`` -> per-learner ``[..., G]`` (sums for centralized)."""

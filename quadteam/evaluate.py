@@ -1,0 +1,206 @@
+"""Deterministic evaluation of a trained run: trajectories, a summary and a video.
+
+The policy acts with its Gaussian's mean.  Every episode runs the full
+episode length; once an episode ends (a fall, a dropped payload) its later
+steps are masked out.  Written to ``<run_dir>/eval/<tag>.npz`` (payload
+forward speed and yaw rate ``[T, N]``, each agent's joint angles
+``[T, N, A, 12]``, ``alive [T, N]``), ``<tag>.json`` (the summary) and
+``<tag>.mp4`` or ``.gif`` (episode 0, when an OpenGL backend exists).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jp
+import mujoco
+import numpy as np
+
+from quadteam.config import load_scenario
+from quadteam.env import TeamEnv
+from quadteam.ppo import runner
+from quadteam.ppo.normalizer import normalize
+from quadteam.ppo.rollout import make_policy
+from quadteam.ppo.train import make_networks
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """What to evaluate: scenario, payload and a fixed command."""
+
+    scenario: str | None = None
+    """Scenario name; default the run's own."""
+    payload_mass: float | None = None
+    """Payload mass (kg); default the run's."""
+    forward_speed: float | None = None
+    """Commanded payload speed (m/s); default the middle of the run's range."""
+    yaw_rate: float | None = None
+    """Commanded yaw rate (rad/s); default the middle of the run's range."""
+    level: int | None = None
+    """Terrain level (zScale = level * 0.05); default the top level the scenario holds."""
+    episodes: int = 16
+    seed: int = 0
+    window: tuple[float, float] = (2.0, 4.0)
+    """Seconds over which the mean forward speed is taken."""
+
+    def __post_init__(self):
+        if self.episodes < 1:
+            raise ValueError(f"episodes={self.episodes} must be at least 1")
+        if self.payload_mass is not None and self.payload_mass <= 0:
+            raise ValueError(f"payload_mass={self.payload_mass} must be positive")
+        lo, hi = self.window
+        if not 0 <= lo < hi:
+            raise ValueError(f"window={self.window} needs 0 <= start < end")
+
+
+def eval_env(run_dir: Path, ec: EvalConfig) -> TeamEnv:
+    trained, _ = runner.load_config(run_dir)
+    name = ec.scenario or trained.name
+    base = load_scenario(name)
+    overrides: dict[str, Any] = {
+        "payload_mass": ec.payload_mass or trained.scene.payload_mass,
+        "num_agents": trained.scene.num_agents,
+    }
+    speed = ec.forward_speed
+    if speed is None:
+        speed = float(np.mean(base.command.forward_speed))
+    yaw = ec.yaw_rate if ec.yaw_rate is not None else float(np.mean(base.command.yaw_rate))
+    overrides.update(forward_speed=(speed, speed), lateral_speed=(0.0, 0.0))
+    overrides["command.yaw_rate"] = (yaw, yaw)
+    levels = base.terrain.num_levels
+    overrides["initial_level"] = levels - 1 if ec.level is None else ec.level
+    overrides["terrain.curriculum"] = "fixed"
+    return TeamEnv(load_scenario(name, **overrides))
+
+
+def evaluate(run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True) -> dict:
+    """Rolls out the run's final policy; writes and returns the summary."""
+    run_dir = Path(run_dir)
+    _, train_cfg = runner.load_config(run_dir)
+    env = eval_env(run_dir, ec)
+    nets = make_networks(env, train_cfg)
+    params, stats = runner.load_policy(run_dir, nets.init(jax.random.PRNGKey(0)))
+    stats = jax.tree.map(jp.asarray, stats)
+    prep = (lambda o: normalize(stats, o)) if train_cfg.normalize_observations else (lambda o: o)
+    policy = make_policy(nets, params, prep, deterministic=True)
+    traj = _rollout(env, policy, ec)
+
+    dt = env.dt
+    alive = traj["alive"]
+    t0, t1 = (int(round(s / dt)) for s in ec.window)
+    window = slice(t0, min(t1, alive.shape[0]))
+    survived = alive[-1] > 0
+    speed = traj["forward_speed"][window]
+    mask = alive[window]
+    summary = {
+        "run_dir": str(run_dir),
+        "scenario": env.config.name,
+        "payload_mass": env.config.scene.payload_mass,
+        "command": {
+            "forward_speed": env.config.command.forward_speed[0],
+            "yaw_rate": env.config.command.yaw_rate[0],
+        },
+        "zscale": env.config.terrain.initial_level * env.config.terrain.zscale_step,
+        "episodes": ec.episodes,
+        "falls": int(np.sum(~survived)),
+        "window_s": list(ec.window),
+        "mean_forward_speed": float(np.sum(speed * mask) / max(np.sum(mask), 1)),
+        "mean_yaw_rate": float(np.sum(traj["yaw_rate"][window] * mask) / max(np.sum(mask), 1)),
+        "events": {k: int(v) for k, v in traj["events"].items()},
+    }
+    out_dir = run_dir / "eval"
+    out_dir.mkdir(exist_ok=True)
+    tag = _tag(summary)
+    np.savez_compressed(
+        out_dir / f"{tag}.npz",
+        **{k: v for k, v in traj.items() if k not in ("events", "qpos0")},
+        dt=dt,
+    )
+    if video:
+        summary["video"] = render_video(env, traj["qpos0"], out_dir / tag)
+    (out_dir / f"{tag}.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _tag(s: dict) -> str:
+    c = s["command"]
+    return (
+        f"{s['scenario']}_m{s['payload_mass']:g}_v{c['forward_speed']:g}"
+        f"_w{c['yaw_rate']:g}_z{s['zscale']:g}"
+    )
+
+
+def _rollout(env: TeamEnv, policy, ec: EvalConfig) -> dict[str, np.ndarray]:
+    n, steps = ec.episodes, env.config.episode_length
+    keys = jax.random.split(jax.random.PRNGKey(ec.seed), n)
+    level = jp.full(n, env.config.terrain.initial_level, jp.int32)
+    state = jax.jit(jax.vmap(env.reset))(keys, level)
+    idx = env.index
+    events = [k for k in state.metrics if k.startswith("event/") and k != "event/truncation"]
+    ec_key = jax.random.PRNGKey(ec.seed + 1)
+    env.use_terrain(int(state.info["level"][0]), int(state.info["variant"][0]))  # for the video
+
+    @jax.jit
+    def run(state):
+        def body(carry, key):
+            state, alive = carry
+            action, _ = policy(state.obs, key)
+            nxt = jax.vmap(env.step)(state, action)
+            ended = sum(nxt.metrics[k] for k in events) > 0
+            out = {
+                "forward_speed": nxt.metrics["payload/forward_speed"],
+                "yaw_rate": nxt.metrics["payload/yaw_rate"],
+                "joint_angles": nxt.data.qpos[:, idx.joint_qpos],
+                "alive": alive * (1.0 - ended),
+                "qpos0": nxt.data.qpos[0],
+                **{k: nxt.metrics[k] * alive for k in events},
+            }
+            return (nxt, out["alive"]), out
+
+        _, out = jax.lax.scan(body, (state, jp.ones(n)), jax.random.split(ec_key, steps))
+        return out
+
+    out = jax.device_get(run(state))
+    traj = {k: np.asarray(v) for k, v in out.items() if not k.startswith("event/")}
+    traj["events"] = {k: float(np.sum(out[k])) for k in events}
+    return traj
+
+
+def render_video(env: TeamEnv, qpos: np.ndarray, stem: Path, fps: int = 50) -> str | None:
+    """Renders ``qpos [T, nq]`` from the chase camera; returns the file or None.
+
+    Needs an OpenGL backend for MuJoCo's offscreen renderer (``MUJOCO_GL=egl``
+    on a GPU machine, ``osmesa`` on a CPU).  Without one it says so and
+    returns None; the trajectory is written regardless.
+    """
+    model = env.mj_model
+    try:
+        renderer = mujoco.Renderer(model, height=360, width=640)
+    except Exception as e:  # noqa: BLE001 - every GL failure means the same here
+        print(f"no video: MuJoCo's offscreen renderer needs an OpenGL backend ({e})")
+        return None
+    data = mujoco.MjData(model)
+    every = max(1, int(round(1.0 / (fps * env.dt))))
+    frames = []
+    for q in qpos[::every]:
+        data.qpos[:] = q
+        mujoco.mj_forward(model, data)
+        renderer.update_scene(data, camera="chase")
+        frames.append(renderer.render().copy())
+    renderer.close()
+    try:
+        import imageio.v2 as imageio
+
+        path = stem.with_suffix(".mp4")
+        imageio.mimwrite(path, frames, fps=fps)
+    except Exception:  # noqa: BLE001 - no imageio or no ffmpeg: fall back to GIF
+        from PIL import Image
+
+        path = stem.with_suffix(".gif")
+        images = [Image.fromarray(f) for f in frames]
+        images[0].save(path, save_all=True, append_images=images[1:], duration=1000 // fps, loop=0)
+    return str(path)

@@ -1,0 +1,157 @@
+"""The trainer: independent trees, learning, layouts, devices, config errors.
+
+Learning is shown on a small cooperative task (tests/toy_env.py) that a CPU
+trains in seconds; training the real team is a GPU run.
+"""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jp
+import numpy as np
+import pytest
+from toy_env import PointTeam
+
+from quadteam.ppo import losses
+from quadteam.ppo.networks import NetworkConfig, TeamNetworks
+from quadteam.ppo.train import TrainConfig, make_train
+
+SMALL = TrainConfig(
+    num_envs=32, unroll_length=10, num_minibatches=2, num_epochs=4, num_iterations=1,
+    network=NetworkConfig(hidden=(32, 32)), learning_rate=3e-3, entropy_cost=0.0,
+)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "layout, groups", [("decentralized", 4), ("centralized", 1), ("shared", 4)]
+)
+def test_layouts_share_one_interface(layout, groups):
+    nets = TeamNetworks(layout, 4, 196, 12, NetworkConfig(hidden=(8,)))
+    params = nets.init(jax.random.PRNGKey(0))
+    obs = jp.zeros((5, 4, 196))
+    mean, std = nets.policy(params, obs)
+    assert mean.shape == std.shape == (5, 4, 12)
+    assert nets.value(params, obs).shape == (5, groups)
+    kernel = params["policy"]["mlp"]["params"]["Dense_0"]["kernel"]
+    expected = {"decentralized": (4, 196, 8), "centralized": (196, 8), "shared": (200, 8)}
+    assert kernel.shape == expected[layout]
+
+
+def test_decentralized_agents_are_independent():
+    """A gradient of agent i's loss leaves agent j's parameters unchanged, and
+    one update from identical trees makes the agents' trees differ."""
+    nets = TeamNetworks("decentralized", 4, 16, 2, NetworkConfig(hidden=(16,)))
+    one = jax.tree.map(lambda x: x[0], nets.init(jax.random.PRNGKey(0)))
+    params = jax.tree.map(lambda x: jp.stack([x] * 4), one)  # the same tree four times
+    rng = np.random.default_rng(0)
+    obs = jp.asarray(rng.normal(size=(64, 4, 16)), jp.float32)
+    action = jp.asarray(rng.normal(size=(64, 4, 2)), jp.float32)
+    adv = jp.asarray(rng.normal(size=(64, 4)), jp.float32)
+
+    def loss_of(params, agent):
+        mean, std = nets.policy(params, obs)
+        from quadteam.ppo.networks import gaussian_log_prob
+
+        lp = gaussian_log_prob(mean, std, action)  # [64, 4]
+        x = losses.LossInputs(
+            log_prob=lp, behaviour_log_prob=jax.lax.stop_gradient(lp), advantages=adv,
+            values=nets.value(params, obs), value_targets=adv, entropy=jp.zeros_like(lp),
+        )  # fmt: skip
+        mask = jp.zeros(4).at[agent].set(1.0)
+        total, _ = losses.ppo_loss(jax.tree.map(lambda v: v * mask, x), 0.2, 0.5, 0.0)
+        return total
+
+    grads = jax.grad(loss_of)(params, 1)
+    for leaf in jax.tree.leaves(grads):
+        assert float(jp.abs(leaf[1]).sum()) > 0
+        for j in (0, 2, 3):
+            assert float(jp.abs(leaf[j]).max()) == 0.0
+    # The full update: every agent's tree moves its own way.
+    full = jax.grad(lambda p: sum(loss_of(p, a) for a in range(4)))(params)
+    updated = jax.tree.map(lambda p, g: p - 0.1 * g, params, full)
+    kernel = updated["policy"]["mlp"]["params"]["Dense_0"]["kernel"]
+    assert float(jp.abs(kernel[0] - kernel[1]).max()) > 1e-4
+
+
+def _returns(env, cfg, iterations):
+    trainer = make_train(env, cfg)
+    state = trainer.init(jax.random.PRNGKey(cfg.seed))
+    out = []
+    for _ in range(iterations):
+        state, metrics = trainer.iteration(state)
+        out.append(float(metrics["reward/total"]))
+    return np.array(out), state
+
+
+@pytest.mark.parametrize("layout", ["decentralized", "centralized", "shared"])
+def test_trainer_raises_the_return_of_a_small_task(layout):
+    """Mean reward per step rises by at least 0.3 within 40 iterations.
+
+    It starts near -1.5 (the mean distance of random starts from the targets).
+    An iteration covers half an episode, so four-iteration means are compared.
+    """
+    env = PointTeam()
+    rewards, state = _returns(env, dataclasses.replace(SMALL, policy=layout), 40)
+    assert np.all(np.isfinite(rewards))
+    assert rewards[-4:].mean() - rewards[:4].mean() > 0.3, rewards
+    assert int(state.iteration) == 40
+
+
+def test_decentralized_trees_differ_after_training():
+    env = PointTeam()
+    _, state = _returns(env, SMALL, 2)
+    kernel = state.params["policy"]["mlp"]["params"]["Dense_0"]["kernel"]
+    assert kernel.shape[0] == 4
+    assert float(jp.abs(kernel[0] - kernel[1]).max()) > 1e-3
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [("num_envs", 0), ("policy", "mixed"), ("discount", 1.5), ("clip_epsilon", 0.0),
+     ("learning_rate", -1.0), ("curriculum_every", -1)],
+)  # fmt: skip
+def test_bad_train_config_names_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        TrainConfig(**{field: value})
+
+
+def test_minibatches_must_divide_the_batch():
+    with pytest.raises(ValueError, match="num_minibatches"):
+        make_train(PointTeam(), dataclasses.replace(SMALL, num_envs=3, unroll_length=3))
+
+
+_TWO_DEVICES = """
+import json, sys
+sys.path.insert(0, "tests")
+import jax
+from toy_env import PointTeam
+from quadteam.ppo.networks import NetworkConfig
+from quadteam.ppo.train import TrainConfig, make_train
+cfg = TrainConfig(num_envs=32, unroll_length=10, num_minibatches=2, num_iterations=1,
+                  network=NetworkConfig(hidden=(32, 32)), learning_rate=3e-3)
+trainer = make_train(PointTeam(), cfg)
+state = trainer.init(jax.random.PRNGKey(0))
+for _ in range(3):
+    state, m = trainer.iteration(state)
+shards = state.env_state.obs.sharding.device_set
+print(json.dumps({"devices": jax.device_count(), "env_shards": len(shards),
+                  "reward": float(m["reward/total"])}))
+"""
+
+
+def test_data_parallel_over_two_cpu_devices():
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    out = subprocess.run(
+        [sys.executable, "-c", _TWO_DEVICES], env=env, capture_output=True, text=True,
+        cwd=Path(__file__).resolve().parent.parent, timeout=600,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["devices"] == 2 and result["env_shards"] == 2
+    assert np.isfinite(result["reward"])

@@ -19,6 +19,7 @@ from pathlib import Path
 import quadteam
 from quadteam.config import load_scenario
 from quadteam.ppo import runner
+from quadteam.ppo.checkpoint import CheckpointError
 from quadteam.ppo.networks import NetworkConfig
 from quadteam.ppo.train import TrainConfig
 
@@ -73,6 +74,13 @@ def _read_config(name: str) -> dict:
         return tomllib.load(f)
 
 
+def _run(env, cfg: TrainConfig, run_dir: Path, resume: bool, quiet: bool) -> dict:
+    try:
+        return runner.train(env, cfg, run_dir, resume=resume, progress=not quiet)
+    except (FileExistsError, CheckpointError, runner.TrainingDiverged) as e:
+        raise SystemExit(f"error: {e}") from None
+
+
 def main(argv: list[str] | None = None) -> dict:
     args = build_parser().parse_args(argv)
     try:
@@ -85,9 +93,7 @@ def main(argv: list[str] | None = None) -> dict:
             }
             train_cfg = dataclasses.replace(train_cfg, **overrides)
             env = quadteam.make_env(scenario_cfg)
-            return runner.train(
-                env, train_cfg, args.resume, resume=True, progress=not args.no_progress
-            )
+            return _run(env, train_cfg, args.resume, True, args.no_progress)
 
         file_cfg = _read_config(args.config)
         scenario = args.scenario or file_cfg.get("scenario", "straight")
@@ -116,7 +122,7 @@ def main(argv: list[str] | None = None) -> dict:
         or Path("runs") / f"{scenario}-{train_cfg.policy}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
     print(f"run directory: {run_dir}", flush=True)
-    last = runner.train(env, train_cfg, run_dir, progress=not args.no_progress)
+    last = _run(env, train_cfg, run_dir, False, args.no_progress)
     print(
         f"done: {last.get('iteration')} iterations, {last.get('env_steps')} env steps, "
         f"return {last.get('episode/return', float('nan')):.3f}, "

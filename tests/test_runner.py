@@ -1,0 +1,138 @@
+"""Runs from the command line: run directory, resume, evaluation, notebook.
+
+One tiny run of the real environment (terrain scenario, three levels, four
+environments) is trained through the CLI; a second is stopped after two
+iterations and resumed.  Both must end with identical training states.
+"""
+
+import json
+import os
+from pathlib import Path
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+import pytest
+
+from quadteam.evaluate import EvalConfig, evaluate
+from quadteam.ppo import checkpoint, runner
+from train import train as train_cli
+
+ARGS = [
+    "--config", "cpu", "--scenario", "terrain", "--env", "zscale_max=0.1",
+    "--num_envs", "4", "--unroll_length", "5", "--num_minibatches", "2",
+    "--checkpoint_every", "2", "--curriculum_every", "1", "--hidden", "32,32",
+    "--no-progress",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    whole, cut = root / "whole", root / "cut"
+    train_cli.main([*ARGS, "--num_iterations", "4", "--run-dir", str(whole)])
+    train_cli.main([*ARGS, "--num_iterations", "2", "--run-dir", str(cut)])
+    # A save killed midway leaves a temporary directory; resume must skip it.
+    (cut / "checkpoints" / "3.orbax-checkpoint-tmp").mkdir()
+    train_cli.main(["--resume", str(cut), "--num_iterations", "4", "--no-progress"])
+    return whole, cut
+
+
+def _checkpoint_tree(run_dir, step):
+    path = (run_dir / "checkpoints" / str(step) / "default").resolve()
+    return ocp.StandardCheckpointer().restore(path)
+
+
+def test_run_directory_is_complete(runs):
+    whole, _ = runs
+    for name in ("config.json", "metrics.jsonl", "policy.npz", "tb", "checkpoints"):
+        assert (whole / name).exists(), name
+    lines = [json.loads(x) for x in (whole / "metrics.jsonl").read_text().splitlines()]
+    assert [m["iteration"] for m in lines] == [1, 2, 3, 4]
+    for key in ("episode/return", "reward/vertex_track", "loss/policy", "loss/approx_kl",
+                "policy/entropy", "loss/explained_variance", "curriculum/level_mean",
+                "perf/steps_per_s", "perf/compile_s"):  # fmt: skip
+        assert key in lines[-1], key
+    assert len(lines[-1]["curriculum/level_hist"]) == 3
+    assert sorted(int(p.name) for p in (whole / "checkpoints").iterdir() if p.name.isdigit()) == [
+        2, 4,
+    ]  # fmt: skip
+    config = json.loads((whole / "config.json").read_text())
+    assert config["train"]["num_envs"] == 4 and config["scenario"]["name"] == "terrain"
+
+
+def test_resumed_run_equals_the_uninterrupted_one(runs):
+    whole, cut = runs
+    a, b = _checkpoint_tree(whole, 4), _checkpoint_tree(cut, 4)
+    leaves_a, tree_a = jax.tree.flatten(a)
+    leaves_b, tree_b = jax.tree.flatten(b)
+    assert tree_a == tree_b
+    for x, y in zip(leaves_a, leaves_b, strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    lines = (cut / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(x)["iteration"] for x in lines] == [1, 2, 3, 4]
+
+
+def test_resume_without_a_checkpoint_is_a_clear_error(runs, tmp_path):
+    whole, _ = runs
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "config.json").write_text((whole / "config.json").read_text())
+    scenario, cfg = runner.load_config(empty)
+    import quadteam
+
+    with pytest.raises(checkpoint.CheckpointError, match="no complete checkpoint"):  # library
+        runner.train(quadteam.make_env(scenario), cfg, empty, resume=True, progress=False)
+    with pytest.raises(SystemExit, match="not a run directory"):
+        train_cli.main(["--resume", str(tmp_path / "nowhere")])
+
+
+def test_a_new_run_refuses_to_overwrite_an_old_one(runs):
+    whole, _ = runs
+    with pytest.raises(SystemExit, match="already holds a run"):
+        train_cli.main([*ARGS, "--num_iterations", "1", "--run-dir", str(whole)])
+
+
+def test_bad_command_line_values_are_named():
+    with pytest.raises(SystemExit, match="num_envs"):
+        train_cli.main(["--num_envs", "0", "--no-progress"])
+    with pytest.raises(SystemExit, match="payload_mass"):
+        train_cli.main(["--env", "payload_mass=-3", "--no-progress"])
+    with pytest.raises(SystemExit, match="no such config"):
+        train_cli.main(["--config", "huge"])
+
+
+@pytest.fixture(scope="module")
+def evaluated(runs):
+    whole, _ = runs
+    summary = evaluate(whole, EvalConfig(episodes=2, level=2), video=False)
+    return whole, summary
+
+
+def test_evaluation_writes_trajectory_and_summary(evaluated):
+    whole, summary = evaluated
+    assert summary["episodes"] == 2 and summary["zscale"] == pytest.approx(0.1)
+    files = sorted(p.name for p in (whole / "eval").iterdir())
+    assert any(f.endswith(".npz") for f in files) and any(f.endswith(".json") for f in files)
+    npz = next((whole / "eval").glob("*.npz"))
+    with np.load(npz) as f:
+        assert f["forward_speed"].shape == (400, 2)
+        assert f["joint_angles"].shape == (400, 2, 4, 12)
+        assert f["alive"].shape == (400, 2)
+
+
+def test_notebook_runs_on_a_tiny_run(evaluated, tmp_path):
+    import nbformat
+    from nbclient import NotebookClient
+
+    whole, _ = evaluated
+    path = Path(__file__).resolve().parent.parent / "notebooks" / "training_results.ipynb"
+    nb = nbformat.read(path, as_version=4)
+    os.environ["QUADTEAM_RUN_DIR"] = str(whole)
+    os.environ["MPLBACKEND"] = "Agg"
+    NotebookClient(
+        nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+    ).execute()
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    assert not any(o.get("output_type") == "error" for o in outputs)
+    assert any("image/png" in o.get("data", {}) for o in outputs)  # the plots were drawn

@@ -70,6 +70,49 @@ def measure_env(env: TeamEnv, batch: int, steps: int, seed: int = 0, repeats: in
     }
 
 
+def measure_physics(env: TeamEnv, batch: int, steps: int, repeats: int = 2) -> dict:
+    """The physics limit: ``mjx.step`` alone on the same scene, fixed standing controls.
+
+    ``steps`` control steps' worth (``n_substeps`` physics steps each) in one
+    ``lax.scan``; no targets, rewards, observations, terrain lookup or resets.
+    """
+    from mujoco import mjx
+
+    n_sub = env.config.scene.n_substeps
+    model = env.model_at(jp.int32(0), jp.int32(0))
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
+    data = state.data
+
+    step_batch = jax.vmap(lambda d: mjx.step(model, d))
+
+    def run(data):
+        def body(d, _):
+            return step_batch(d), None
+
+        data, _ = jax.lax.scan(body, data, None, length=steps * n_sub)
+        return data
+
+    run_j = jax.jit(run, donate_argnums=0)
+    t0 = time.perf_counter()
+    run_c = run_j.lower(data).compile()
+    compile_s = time.perf_counter() - t0
+    data = jax.block_until_ready(run_c(data))
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        data = jax.block_until_ready(run_c(data))
+        best = min(best, time.perf_counter() - t0)
+    return {
+        "batch": batch,
+        "steps": steps,
+        "compile_s": compile_s,
+        "run_s": best,
+        "physics_steps_per_s": batch * steps * n_sub / best,
+        "env_steps_per_s": batch * steps / best,
+        "finite": bool(jp.all(jp.isfinite(data.qpos))),
+    }
+
+
 def machine() -> dict:
     dev = jax.devices()[0]
     return {
@@ -95,6 +138,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--steps", type=int, default=50, help="env steps per timed scan")
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--out", type=Path, default=None, help="write the results as JSON")
+    p.add_argument("--no-physics", action="store_true", help="skip the physics-limit rows")
     args = p.parse_args(argv)
     for b in args.batch:
         if b < 1:
@@ -106,17 +150,22 @@ def main(argv: list[str] | None = None) -> dict:
     info = machine()
     print(f"quadteam env benchmark: {args.scenario} on {info['device']} ({info['platform']})")
     header = f"{'batch':>7} {'compile reset s':>15} {'compile step s':>14} {'env steps/s':>12}"
-    print(header + f" {'physics steps/s':>15}")
-    rows = []
+    print(header + f" {'physics steps/s':>15} {'limit env steps/s':>17} {'env/limit':>9}")
+    rows, limits = [], []
     for b in args.batch:
         r = measure_env(env, b, args.steps, repeats=args.repeats)
         rows.append(r)
-        print(
+        line = (
             f"{b:>7} {r['compile_reset_s']:>15.1f} {r['compile_step_scan_s']:>14.1f} "
-            f"{r['env_steps_per_s']:>12.0f} {r['physics_steps_per_s']:>15.0f}",
-            flush=True,
+            f"{r['env_steps_per_s']:>12.0f} {r['physics_steps_per_s']:>15.0f}"
         )
-    result = {"machine": info, "scenario": args.scenario, "env": rows}
+        if not args.no_physics:
+            lim = measure_physics(env, b, args.steps, repeats=args.repeats)
+            limits.append(lim)
+            ratio = r["env_steps_per_s"] / lim["env_steps_per_s"]
+            line += f" {lim['env_steps_per_s']:>17.0f} {ratio:>9.2f}"
+        print(line, flush=True)
+    result = {"machine": info, "scenario": args.scenario, "env": rows, "physics": limits}
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=2) + "\n")

@@ -12,6 +12,11 @@ def test_measure_env_reports_compile_and_throughput(rough):
     assert r["physics_steps_per_s"] == pytest.approx(4 * r["env_steps_per_s"])
 
 
+def test_measure_physics_reports_the_limit(rough):
+    r = benchmark.measure_physics(rough.env, batch=2, steps=2, repeats=1)
+    assert r["finite"] and r["physics_steps_per_s"] == pytest.approx(4 * r["env_steps_per_s"])
+
+
 def test_bad_arguments_are_refused():
     with pytest.raises(SystemExit):
         benchmark.main(["--batch", "0"])

@@ -220,7 +220,8 @@ class TeamEnv:
             "yaw_error_history": targets.push_history(info["yaw_error_history"], yaw_error),
         }
 
-        terms = self._reward_terms(data, kin, info, contact, heights)
+        tgt = self._targets(kin, info)
+        terms = self._reward_terms(data, kin, info, contact, heights, tgt)
         reward = rewards.combine(terms, cfg.weights)
         events = self._events(kin)
         events["nan"] = 1.0 - finite.astype(jp.float32)
@@ -230,7 +231,7 @@ class TeamEnv:
         events["truncation"] = truncated
         info["truncation"] = truncated
 
-        obs = self._observation(kin, info, contact)
+        obs = self._observation(kin, info, contact, tgt)
         weights = cfg.weights.as_dict()
         metrics = {f"reward/{n}": weights[n] * terms[n] for n in rewards.TERM_NAMES}
         metrics.update({f"event/{n}": v for n, v in events.items()})
@@ -391,9 +392,8 @@ class TeamEnv:
             ),
         }
 
-    def _reward_terms(self, data, kin: Kinematics, info, contact, heights):
+    def _reward_terms(self, data, kin: Kinematics, info, contact, heights, tgt):
         idx = self.index
-        tgt = self._targets(kin, info)
         foot_pos = data.geom_xpos[idx.foot_geoms]  # [A, 4, 3]
         foot_vel = data.sensordata[idx.foot_vel_sensor]  # [A, 4, 3]
         return rewards.reward_terms(
@@ -433,8 +433,10 @@ class TeamEnv:
             "payload_tilt": tipped.astype(jp.float32),
         }
 
-    def _observation(self, kin: Kinematics, info: dict, contact: jax.Array) -> jax.Array:
-        tgt = self._targets(kin, info)
+    def _observation(
+        self, kin: Kinematics, info: dict, contact: jax.Array, tgt: dict | None = None
+    ) -> jax.Array:
+        tgt = self._targets(kin, info) if tgt is None else tgt
         payload_xy, payload_yaw = kin.payload_pos[:2], kin.payload_euler[2]
         agent_xy = kin.agent_pos[:, :2]
         to_payload = targets.rot_z(-payload_yaw)

@@ -1,8 +1,9 @@
 """Runs from the command line: run directory, resume, evaluation, notebook.
 
 One tiny run of the real environment (terrain scenario, three levels, four
-environments) is trained through the CLI; a second is stopped after two
-iterations and resumed.  Both must end with identical training states.
+environments) is trained through the CLI; a second is stopped by a time
+limit after one iteration and resumed.  Both must end with identical
+training states.
 """
 
 import json
@@ -31,7 +32,9 @@ def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
     whole, cut = root / "whole", root / "cut"
     train_cli.main([*ARGS, "--num_iterations", "4", "--run-dir", str(whole)])
-    train_cli.main([*ARGS, "--num_iterations", "2", "--run-dir", str(cut)])
+    # Stopped by its time limit after the first iteration (checkpointed there).
+    train_cli.main([*ARGS, "--num_iterations", "4", "--time-limit", "0", "--run-dir", str(cut)])
+    assert sorted(p.name for p in (cut / "checkpoints").iterdir()) == ["1"]
     # A save killed midway leaves a temporary directory; resume must skip it.
     (cut / "checkpoints" / "3.orbax-checkpoint-tmp").mkdir()
     train_cli.main(["--resume", str(cut), "--num_iterations", "4", "--no-progress"])

@@ -56,6 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", action="append", default=[], metavar="NAME=VALUE")
     p.add_argument("--hidden", default=None, help="network widths, e.g. 128,256,256")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--time-limit", type=float, default=None, metavar="SECONDS",
+        help="stop (checkpointed) after the iteration that passes this much training time",
+    )  # fmt: skip
     for f in dataclasses.fields(TrainConfig):
         if f.name == "network":
             continue
@@ -74,9 +78,12 @@ def _read_config(name: str) -> dict:
         return tomllib.load(f)
 
 
-def _run(env, cfg: TrainConfig, run_dir: Path, resume: bool, quiet: bool) -> dict:
+def _run(env, cfg: TrainConfig, run_dir: Path, resume: bool, args) -> dict:
     try:
-        return runner.train(env, cfg, run_dir, resume=resume, progress=not quiet)
+        return runner.train(
+            env, cfg, run_dir, resume=resume, progress=not args.no_progress,
+            time_limit_s=args.time_limit,
+        )  # fmt: skip
     except (FileExistsError, CheckpointError, runner.TrainingDiverged) as e:
         raise SystemExit(f"error: {e}") from None
 
@@ -93,7 +100,7 @@ def main(argv: list[str] | None = None) -> dict:
             }
             train_cfg = dataclasses.replace(train_cfg, **overrides)
             env = quadteam.make_env(scenario_cfg)
-            return _run(env, train_cfg, args.resume, True, args.no_progress)
+            return _run(env, train_cfg, args.resume, True, args)
 
         file_cfg = _read_config(args.config)
         scenario = args.scenario or file_cfg.get("scenario", "straight")
@@ -122,7 +129,7 @@ def main(argv: list[str] | None = None) -> dict:
         or Path("runs") / f"{scenario}-{train_cfg.policy}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
     print(f"run directory: {run_dir}", flush=True)
-    last = _run(env, train_cfg, run_dir, False, args.no_progress)
+    last = _run(env, train_cfg, run_dir, False, args)
     print(
         f"done: {last.get('iteration')} iterations, {last.get('env_steps')} env steps, "
         f"return {last.get('episode/return', float('nan')):.3f}, "

@@ -91,11 +91,15 @@ def train(
     run_dir: Path,
     resume: bool = False,
     progress: bool = True,
+    time_limit_s: float | None = None,
 ) -> dict[str, Any]:
     """Trains to ``cfg.num_iterations``; returns the last logged metrics.
 
     With ``resume`` the run continues from the latest complete checkpoint in
     ``run_dir`` (whose config the caller loaded with :func:`load_config`).
+    ``time_limit_s`` stops earlier, after the first iteration that ends past
+    that many seconds of training (compilation excluded), with a checkpoint
+    and the policy written as at a normal end.
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -122,12 +126,17 @@ def train(
     )  # fmt: skip
     last: dict[str, Any] = {}
     window_start, window_steps = time.perf_counter(), 0
+    train_start = time.perf_counter()
     try:
         for it in range(start, cfg.num_iterations):
             state, metrics = compiled(state)
             window_steps += cfg.env_steps_per_iteration
             done_it = it + 1
-            if done_it % cfg.log_every == 0 or done_it == cfg.num_iterations:
+            out_of_time = (
+                time_limit_s is not None and time.perf_counter() - train_start > time_limit_s
+            )
+            last_one = done_it == cfg.num_iterations or out_of_time
+            if done_it % cfg.log_every == 0 or last_one:
                 host = _host(metrics)
                 elapsed = time.perf_counter() - window_start
                 host.update(
@@ -155,9 +164,12 @@ def train(
                     },
                     refresh=False,
                 )
-            if done_it % cfg.checkpoint_every == 0 or done_it == cfg.num_iterations:
+            if done_it % cfg.checkpoint_every == 0 or last_one:
                 checkpoint.save(mgr, env, state)
             bar.update(1)
+            if out_of_time:
+                bar.write(f"time limit of {time_limit_s:.0f} s reached after {done_it} iterations")
+                break
     finally:
         bar.close()
         writer.close()

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jp
+import numpy as np
 
 from quadteam.env import TeamEnv, make_env
 
@@ -113,6 +114,45 @@ def measure_physics(env: TeamEnv, batch: int, steps: int, repeats: int = 2) -> d
     }
 
 
+def measure_mujoco_c(env: TeamEnv, batch: int, steps: int, threads: int | None = None) -> dict:
+    """MuJoCo C stepping the same scene on every CPU core (``mujoco.rollout``).
+
+    The way the paper's simulator trains: ``batch`` independent rollouts of
+    ``steps`` control steps, standing controls, split over ``threads``.
+    """
+    import mujoco
+    from mujoco import rollout as mj_rollout
+
+    threads = threads or _cpu_count()
+    model = env.mj_model
+    env.use_terrain(0, 0)
+    data = mujoco.MjData(model)
+    data.qpos[:] = np.asarray(env._qpos0)
+    data.ctrl[:] = 0.0
+    data.ctrl[env.index.actuators.ravel()] = np.tile(np.asarray(env._standing), env.num_agents)
+    mujoco.mj_forward(model, data)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state0 = np.empty(mujoco.mj_stateSize(model, spec))
+    mujoco.mj_getState(model, data, state0, spec)
+    nstep = steps * env.config.scene.n_substeps
+    initial = np.tile(state0, (batch, 1))
+    control = np.tile(np.array(data.ctrl), (batch, 1, 1))
+    datas = [mujoco.MjData(model) for _ in range(threads)]
+    mj_rollout.rollout(model, datas, initial[:threads], control[:threads], nstep=2)  # warm-up
+    t0 = time.perf_counter()
+    out, _ = mj_rollout.rollout(model, datas, initial, control, nstep=nstep)
+    elapsed = time.perf_counter() - t0
+    return {
+        "batch": batch,
+        "steps": steps,
+        "threads": threads,
+        "run_s": elapsed,
+        "physics_steps_per_s": batch * nstep / elapsed,
+        "env_steps_per_s": batch * steps / elapsed,
+        "finite": bool(np.all(np.isfinite(out))),
+    }
+
+
 def machine() -> dict:
     dev = jax.devices()[0]
     return {
@@ -139,6 +179,10 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--out", type=Path, default=None, help="write the results as JSON")
     p.add_argument("--no-physics", action="store_true", help="skip the physics-limit rows")
+    p.add_argument(
+        "--mujoco-c", type=int, default=0, metavar="BATCH",
+        help="also time MuJoCo C on all CPU cores for this many rollouts",
+    )  # fmt: skip
     args = p.parse_args(argv)
     for b in args.batch:
         if b < 1:
@@ -166,6 +210,13 @@ def main(argv: list[str] | None = None) -> dict:
             line += f" {lim['env_steps_per_s']:>17.0f} {ratio:>9.2f}"
         print(line, flush=True)
     result = {"machine": info, "scenario": args.scenario, "env": rows, "physics": limits}
+    if args.mujoco_c:
+        c = measure_mujoco_c(env, args.mujoco_c, args.steps)
+        result["mujoco_c"] = c
+        print(
+            f"MuJoCo C, {c['threads']} threads, {c['batch']} rollouts: "
+            f"{c['env_steps_per_s']:.0f} env steps/s ({c['physics_steps_per_s']:.0f} physics)"
+        )
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=2) + "\n")

@@ -17,6 +17,11 @@ def test_measure_physics_reports_the_limit(rough):
     assert r["finite"] and r["physics_steps_per_s"] == pytest.approx(4 * r["env_steps_per_s"])
 
 
+def test_measure_mujoco_c_on_all_cores(rough):
+    r = benchmark.measure_mujoco_c(rough.env, batch=4, steps=2, threads=2)
+    assert r["finite"] and r["env_steps_per_s"] > 0 and r["threads"] == 2
+
+
 def test_bad_arguments_are_refused():
     with pytest.raises(SystemExit):
         benchmark.main(["--batch", "0"])

@@ -12,6 +12,7 @@ export PYTHONUNBUFFERED := 1
 CONFIG ?= cpu
 BATCH  ?= 64
 STEPS  ?= 50
+BENCH_ARGS ?=
 
 .PHONY: setup test lint format train bench clean
 
@@ -38,7 +39,7 @@ train: setup
 	$(PY) -m train.train --config $(CONFIG)
 
 bench: setup
-	$(PY) -m quadteam.benchmark --batch $(BATCH) --steps $(STEPS) --out bench/results/env_bench.local.json
+	$(PY) -m quadteam.benchmark --batch $(BATCH) --steps $(STEPS) $(BENCH_ARGS) --out bench/results/bench.local.json
 
 clean:
 	rm -rf $(VENV) .pytest_cache

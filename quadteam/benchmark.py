@@ -114,6 +114,53 @@ def measure_physics(env: TeamEnv, batch: int, steps: int, repeats: int = 2) -> d
     }
 
 
+def measure_training(
+    env: TeamEnv,
+    policy: str,
+    num_envs: int,
+    unroll_length: int,
+    num_minibatches: int = 4,
+    iterations: int = 3,
+    hidden: tuple[int, ...] = (128, 256, 256),
+) -> dict:
+    """Env steps/s of whole PPO iterations (rollout, GAE, 4 epochs of SGD)."""
+    from quadteam.ppo.networks import NetworkConfig
+    from quadteam.ppo.train import TrainConfig, make_train
+
+    cfg = TrainConfig(
+        policy=policy, num_envs=num_envs, unroll_length=unroll_length,
+        num_minibatches=num_minibatches, num_iterations=iterations,
+        network=NetworkConfig(hidden=hidden),
+    )  # fmt: skip
+    trainer = make_train(env, cfg)
+    state = trainer.init(jax.random.PRNGKey(0))
+    t0 = time.perf_counter()
+    compiled = trainer.iteration.lower(state).compile()
+    compile_s = time.perf_counter() - t0
+    state, metrics = compiled(state)  # warm-up
+    jax.block_until_ready(metrics)
+    t0 = time.perf_counter()
+    for _ in range(iterations):
+        state, metrics = compiled(state)
+    jax.block_until_ready(metrics)
+    per_iteration = (time.perf_counter() - t0) / iterations
+    return {
+        "policy": policy,
+        "num_envs": num_envs,
+        "unroll_length": unroll_length,
+        "compile_iteration_s": compile_s,
+        "iteration_s": per_iteration,
+        "env_steps_per_s": cfg.env_steps_per_iteration / per_iteration,
+        "finite": bool(jp.isfinite(metrics["loss/total"])),
+    }
+
+
+def peak_memory_bytes() -> int | None:
+    """Peak bytes in use on the first device, where the backend reports it."""
+    stats = jax.devices()[0].memory_stats() or {}
+    return stats.get("peak_bytes_in_use")
+
+
 def measure_mujoco_c(env: TeamEnv, batch: int, steps: int, threads: int | None = None) -> dict:
     """MuJoCo C stepping the same scene on every CPU core (``mujoco.rollout``).
 
@@ -171,6 +218,26 @@ def _cpu_count() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
 
+def _training_rows(env: TeamEnv, num_envs: int, unroll: int) -> list[dict]:
+    from quadteam.brax_compat import measure_brax_ppo
+
+    rows = []
+    print(f"{'training':>15} {'compile s':>9} {'s/iteration':>11} {'env steps/s':>12}")
+    for policy in ("decentralized", "centralized", "shared"):
+        r = measure_training(env, policy, num_envs, unroll)
+        rows.append(r)
+        print(
+            f"{policy:>15} {r['compile_iteration_s']:>9.1f} {r['iteration_s']:>11.3f} "
+            f"{r['env_steps_per_s']:>12.0f}",
+            flush=True,
+        )
+    b = measure_brax_ppo(env, num_envs, unroll, num_minibatches=4, iterations=12)
+    b["policy"] = "brax stock PPO (one agent, 48 actions)"
+    rows.append(b)
+    print(f"{'brax ppo.train':>15} {'':>9} {'':>11} {b['env_steps_per_s']:>12.0f}", flush=True)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="straight")
@@ -179,6 +246,11 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--out", type=Path, default=None, help="write the results as JSON")
     p.add_argument("--no-physics", action="store_true", help="skip the physics-limit rows")
+    p.add_argument(
+        "--training", type=int, default=0, metavar="NUM_ENVS",
+        help="also time PPO iterations of the three layouts and brax's stock PPO",
+    )  # fmt: skip
+    p.add_argument("--unroll", type=int, default=25, help="unroll length of --training")
     p.add_argument(
         "--mujoco-c", type=int, default=0, metavar="BATCH",
         help="also time MuJoCo C on all CPU cores for this many rollouts",
@@ -210,6 +282,9 @@ def main(argv: list[str] | None = None) -> dict:
             line += f" {lim['env_steps_per_s']:>17.0f} {ratio:>9.2f}"
         print(line, flush=True)
     result = {"machine": info, "scenario": args.scenario, "env": rows, "physics": limits}
+    if args.training:
+        result["training"] = _training_rows(env, args.training, args.unroll)
+    result["peak_memory_bytes"] = peak_memory_bytes()
     if args.mujoco_c:
         c = measure_mujoco_c(env, args.mujoco_c, args.steps)
         result["mujoco_c"] = c

@@ -22,6 +22,12 @@ def test_measure_mujoco_c_on_all_cores(rough):
     assert r["finite"] and r["env_steps_per_s"] > 0 and r["threads"] == 2
 
 
+def test_measure_training_of_one_layout(rough):
+    r = benchmark.measure_training(rough.env, "shared", 4, 2, num_minibatches=2, iterations=1,
+                                   hidden=(16,))  # fmt: skip
+    assert r["finite"] and r["env_steps_per_s"] > 0 and r["compile_iteration_s"] > 0
+
+
 def test_bad_arguments_are_refused():
     with pytest.raises(SystemExit):
         benchmark.main(["--batch", "0"])

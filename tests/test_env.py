@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
+import quadteam
 from quadteam import observations, scene
 from quadteam.env import mujoco_data_like
 
@@ -170,3 +171,18 @@ def test_observation_reads_what_it_says(rough, batch):
     v = observations.agent_index(4, row=3, agent=3, name="v_tgt")
     np.testing.assert_allclose(o[3, v], [float(batch.info["command"][0, 0]), 0.0], atol=1e-5)
     assert env.observation_size == o.shape[-1]
+
+
+def test_adaptive_curriculum_moves_levels_at_reset(rough, batch):
+    """Under the adaptive curriculum a reset promotes a team that covered its
+    commanded distance and demotes one that stood still."""
+    adaptive = quadteam.make_env("terrain", zscale_max=0.1, **{"terrain.curriculum": "adaptive"})
+    metrics = {
+        **batch.metrics,
+        "episode/distance": jp.array([4.0, 0.1, 2.5]),
+        "episode/commanded_distance": jp.array([4.0, 4.0, 4.0]),
+    }
+    state = batch.replace(metrics=metrics, info={**batch.info, "level": jp.array([1, 1, 1])})
+    np.testing.assert_array_equal(adaptive._level_after(state), [2, 0, 1])
+    # The fixed curriculum ignores progress and takes next_level.
+    np.testing.assert_array_equal(rough.env._level_after(state), batch.info["next_level"])

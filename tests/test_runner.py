@@ -139,3 +139,17 @@ def test_notebook_runs_on_a_tiny_run(evaluated, tmp_path):
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not any(o.get("output_type") == "error" for o in outputs)
     assert any("image/png" in o.get("data", {}) for o in outputs)  # the plots were drawn
+
+
+def test_video_renders_or_says_why_not(runs, capsys):
+    import quadteam
+    from quadteam.evaluate import render_video
+
+    whole, _ = runs
+    env = quadteam.make_env("straight")
+    qpos = np.tile(np.asarray(env._qpos0), (3, 1))
+    out = render_video(env, qpos, whole / "eval" / "video_check")
+    if out is None:
+        assert "OpenGL" in capsys.readouterr().out
+    else:
+        assert Path(out).exists() and Path(out).stat().st_size > 0

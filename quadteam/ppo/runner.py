@@ -166,6 +166,7 @@ def train(
                 )
             if done_it % cfg.checkpoint_every == 0 or last_one:
                 checkpoint.save(mgr, env, state)
+                export_policy(run_dir, state)  # a run cut short still leaves a policy
             bar.update(1)
             if out_of_time:
                 bar.write(f"time limit of {time_limit_s:.0f} s reached after {done_it} iterations")
@@ -174,7 +175,6 @@ def train(
         bar.close()
         writer.close()
         mgr.close()
-    export_policy(run_dir, state)
     return last
 
 

@@ -139,14 +139,18 @@ class TeamEnv:
         """A new episode, standing still at the spawn on terrain ``level``."""
         if level is None:
             level = self.config.terrain.initial_level
-        level = jp.asarray(level, jp.int32)
-        data, info = self._new_episode(rng, level)
-        kin = self._kinematics(data, self.heights_at(info["level"], info["variant"]))
-        obs = self._observation(kin, info, jp.zeros((self.num_agents, scene.NUM_FEET)))
+        data, info, obs = self._fresh(rng, jp.asarray(level, jp.int32))
         metrics = {f"reward/{n}": jp.zeros(()) for n in rewards.TERM_NAMES}
         metrics.update({f"event/{n}": jp.zeros(()) for n in _EVENTS})
         metrics.update({n: jp.zeros(()) for n in _PROGRESS})
         return State(data, obs, jp.zeros(()), jp.zeros(()), metrics, info)
+
+    def _fresh(self, rng: jax.Array, level: jax.Array) -> tuple[mjx.Data, dict, jax.Array]:
+        """Data, info and first observation of a new episode on ``level``."""
+        data, info = self._new_episode(rng, level)
+        kin = self._kinematics(data, self.heights_at(info["level"], info["variant"]))
+        obs = self._observation(kin, info, jp.zeros((self.num_agents, scene.NUM_FEET)))
+        return data, info, obs
 
     def _new_episode(self, rng: jax.Array, level: jax.Array) -> tuple[mjx.Data, dict]:
         cfg = self.config
@@ -266,9 +270,7 @@ class TeamEnv:
 
     def _auto_reset(self, state: State) -> State:
         rng, key_reset = jax.random.split(state.info["rng"])
-        data0, info0 = self._new_episode(key_reset, self._level_after(state))
-        kin0 = self._kinematics(data0, self.heights_at(info0["level"], info0["variant"]))
-        obs0 = self._observation(kin0, info0, jp.zeros((self.num_agents, scene.NUM_FEET)))
+        data0, info0, obs0 = self._fresh(key_reset, self._level_after(state))
         done = state.done > 0
 
         def pick(fresh, old):

@@ -104,8 +104,8 @@ def measure_brax_ppo(
 ) -> dict:
     """Env steps/s of brax's ``ppo.train`` on the same env, batch and unroll.
 
-    brax reports ``training/sps`` per evaluation epoch; the last epoch's
-    figure excludes compilation.
+    brax reports ``training/sps`` per evaluation epoch; the first two epochs
+    compile (their input shardings differ), the last one's figure is clean.
     """
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
@@ -120,17 +120,24 @@ def measure_brax_ppo(
 
     t0 = time.perf_counter()
     with _device_put_replicated_shim():
-        _train_brax(
-            ppo,
-            ppo_networks,
-            env,
-            per_iteration * iterations,
-            num_envs,
-            batch_size,
-            unroll_length,
-            num_minibatches,
-            hidden,
-            progress,
+        ppo.train(
+            environment=SingleAgentView(env),
+            num_timesteps=per_iteration * iterations,
+            wrap_env_fn=vmap_only,
+            episode_length=env.config.episode_length,
+            num_envs=num_envs,
+            batch_size=batch_size,
+            unroll_length=unroll_length,
+            num_minibatches=num_minibatches,
+            num_updates_per_batch=4,
+            discounting=0.996,
+            learning_rate=5e-4,
+            num_evals=4,
+            run_evals=False,
+            network_factory=lambda *a, **k: ppo_networks.make_ppo_networks(
+                *a, **k, policy_hidden_layer_sizes=hidden, value_hidden_layer_sizes=hidden
+            ),
+            progress_fn=progress,
         )
     return {
         "num_envs": num_envs,
@@ -139,36 +146,3 @@ def measure_brax_ppo(
         "env_steps_per_s": sps[-1] if sps else float("nan"),
         "sps_per_epoch": sps,
     }
-
-
-def _train_brax(
-    ppo,
-    ppo_networks,
-    env,
-    num_timesteps,
-    num_envs,
-    batch_size,
-    unroll_length,
-    num_minibatches,
-    hidden,
-    progress,
-):
-    ppo.train(
-        environment=SingleAgentView(env),
-        num_timesteps=num_timesteps,
-        wrap_env_fn=vmap_only,
-        episode_length=env.config.episode_length,
-        num_envs=num_envs,
-        batch_size=batch_size,
-        unroll_length=unroll_length,
-        num_minibatches=num_minibatches,
-        num_updates_per_batch=4,
-        discounting=0.996,
-        learning_rate=5e-4,
-        num_evals=4,  # the 1st and 2nd epochs compile (input shardings differ)
-        run_evals=False,
-        network_factory=lambda *a, **k: ppo_networks.make_ppo_networks(
-            *a, **k, policy_hidden_layer_sizes=hidden, value_hidden_layer_sizes=hidden
-        ),
-        progress_fn=progress,
-    )

@@ -28,6 +28,14 @@ def test_measure_training_of_one_layout(rough):
     assert r["finite"] and r["env_steps_per_s"] > 0 and r["compile_iteration_s"] > 0
 
 
+def test_brax_stock_ppo_runs_on_the_team_env(rough):
+    from quadteam.brax_compat import measure_brax_ppo
+
+    r = measure_brax_ppo(rough.env, num_envs=4, unroll_length=2, num_minibatches=2,
+                         iterations=4, hidden=(8,))  # fmt: skip
+    assert len(r["sps_per_epoch"]) == 3 and r["env_steps_per_s"] > 0
+
+
 def test_bad_arguments_are_refused():
     with pytest.raises(SystemExit):
         benchmark.main(["--batch", "0"])

@@ -90,6 +90,9 @@ class TeamEnv:
         num_levels, num_variants = self.terrain_heights.shape[:2]
         self.num_levels = num_levels
         self._heights = jp.asarray(self.terrain_heights)
+        # Flat-only scenarios (straight, curve) keep the compiled model's own
+        # heightfield: no per-environment gather of terrain into the model.
+        self.flat = not np.any(self.terrain_heights)
         self._hfield_data = jp.asarray(
             self.terrain_heights.reshape(num_levels, num_variants, -1) / sc.terrain_max_height
         )
@@ -107,6 +110,8 @@ class TeamEnv:
 
     def model_at(self, level: jax.Array, variant: jax.Array) -> mjx.Model:
         """The MJX model with the heightfield of terrain ``(level, variant)``."""
+        if self.flat:
+            return self.mjx_model
         return self.mjx_model.replace(hfield_data=self._hfield_data[level, variant])
 
     def use_terrain(self, level: int, variant: int) -> None:
@@ -115,6 +120,8 @@ class TeamEnv:
 
     def heights_at(self, level: jax.Array, variant: jax.Array) -> jax.Array:
         """``[nrow, ncol]`` terrain heights of ``(level, variant)``."""
+        if self.flat:
+            return self._heights[0, 0]  # a constant: lookups fold away
         return self._heights[level, variant]
 
     def terrain_height(self, heights: jax.Array, xy: jax.Array) -> jax.Array:

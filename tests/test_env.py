@@ -186,3 +186,12 @@ def test_adaptive_curriculum_moves_levels_at_reset(rough, batch):
     np.testing.assert_array_equal(adaptive._level_after(state), [2, 0, 1])
     # The fixed curriculum ignores progress and takes next_level.
     np.testing.assert_array_equal(rough.env._level_after(state), batch.info["next_level"])
+
+
+def test_flat_scenario_steps_without_swapping_terrain():
+    env = quadteam.make_env("straight")
+    assert env.flat and env.model_at(jp.int32(0), jp.int32(1)) is env.mjx_model
+    state = jax.jit(env.reset)(jax.random.PRNGKey(3))
+    state = jax.jit(env.step)(state, jp.zeros((4, 12)))
+    assert bool(jp.all(jp.isfinite(state.obs))) and float(state.done) == 0.0
+    np.testing.assert_allclose(state.obs[:, 0], scene.STANDING_HEIGHT, atol=0.02)

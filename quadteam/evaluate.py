@@ -23,7 +23,7 @@ import numpy as np
 from quadteam.config import load_scenario
 from quadteam.env import TeamEnv
 from quadteam.ppo import runner
-from quadteam.ppo.normalizer import normalize
+from quadteam.ppo.normalizer import preprocessor
 from quadteam.ppo.rollout import make_policy
 from quadteam.ppo.train import make_networks
 
@@ -85,7 +85,7 @@ def evaluate(run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True) -
     nets = make_networks(env, train_cfg)
     params, stats = runner.load_policy(run_dir, nets.init(jax.random.PRNGKey(0)))
     stats = jax.tree.map(jp.asarray, stats)
-    prep = (lambda o: normalize(stats, o)) if train_cfg.normalize_observations else (lambda o: o)
+    prep = preprocessor(stats, train_cfg.normalize_observations)
     policy = make_policy(nets, params, prep, deterministic=True)
     traj = _rollout(env, policy, ec)
 

@@ -39,3 +39,10 @@ def update_stats(stats: RunningStats, batch: jax.Array) -> RunningStats:
 def normalize(stats: RunningStats, x: jax.Array, clip: float = 10.0) -> jax.Array:
     """``(x - mean) / std``, clipped to ``[-clip, clip]``; ``x [..., *shape]``."""
     return jp.clip((x - stats.mean) / jp.sqrt(stats.var + 1e-6), -clip, clip)
+
+
+def preprocessor(stats: RunningStats, enabled: bool = True):
+    """``obs -> network input``: :func:`normalize` with ``stats``, or the identity."""
+    if enabled:
+        return lambda obs: normalize(stats, obs)
+    return lambda obs: obs

@@ -40,7 +40,7 @@ from quadteam.ppo.networks import (
     gaussian_entropy,
     gaussian_log_prob,
 )
-from quadteam.ppo.normalizer import RunningStats, init_stats, normalize, update_stats
+from quadteam.ppo.normalizer import RunningStats, init_stats, preprocessor, update_stats
 from quadteam.ppo.rollout import EpisodeStats, init_episode_stats, make_policy, rollout
 
 
@@ -230,13 +230,8 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         )
         return shard(state)
 
-    def preprocessor(stats: RunningStats):
-        if cfg.normalize_observations:
-            return lambda obs: normalize(stats, obs)
-        return lambda obs: obs
-
     def loss_fn(params, stats, batch):
-        obs_n = preprocessor(stats)(batch["obs"])
+        obs_n = preprocessor(stats, cfg.normalize_observations)(batch["obs"])
         mean, std = nets.policy(params, obs_n)
         log_prob = nets.group(gaussian_log_prob(mean, std, batch["action"]))
         entropy = nets.group(gaussian_entropy(std))
@@ -286,7 +281,7 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
             level = jp.minimum(start + state.iteration // cfg.curriculum_every, num_levels - 1)
             env_state = jax.vmap(env.set_level, in_axes=(0, None))(env_state, level)
         stats = state.normalizer
-        prep = preprocessor(stats)
+        prep = preprocessor(stats, cfg.normalize_observations)
         policy = make_policy(nets, state.params, prep)
         env_state, episodes, traj, finished = rollout(
             env, policy, env_state, state.episodes, key_roll, cfg.unroll_length

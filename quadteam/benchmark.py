@@ -218,24 +218,27 @@ def _cpu_count() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
 
-def _training_rows(env: TeamEnv, num_envs: int, unroll: int) -> list[dict]:
+def _training_rows(
+    env: TeamEnv, num_envs: int, unroll: int, minibatches: int, rows: list, save
+) -> None:
+    """Appends one row per layout and brax's PPO to ``rows``, calling ``save`` after each."""
     from quadteam.brax_compat import measure_brax_ppo
 
-    rows = []
     print(f"{'training':>15} {'compile s':>9} {'s/iteration':>11} {'env steps/s':>12}")
     for policy in ("decentralized", "centralized", "shared"):
-        r = measure_training(env, policy, num_envs, unroll)
+        r = measure_training(env, policy, num_envs, unroll, num_minibatches=minibatches)
         rows.append(r)
+        save()
         print(
             f"{policy:>15} {r['compile_iteration_s']:>9.1f} {r['iteration_s']:>11.3f} "
             f"{r['env_steps_per_s']:>12.0f}",
             flush=True,
         )
-    b = measure_brax_ppo(env, num_envs, unroll, num_minibatches=4, iterations=12)
+    b = measure_brax_ppo(env, num_envs, unroll, num_minibatches=minibatches, iterations=12)
     b["policy"] = "brax stock PPO (one agent, 48 actions)"
     rows.append(b)
+    save()
     print(f"{'brax ppo.train':>15} {'':>9} {'':>11} {b['env_steps_per_s']:>12.0f}", flush=True)
-    return rows
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -251,6 +254,7 @@ def main(argv: list[str] | None = None) -> dict:
         help="also time PPO iterations of the three layouts and brax's stock PPO",
     )  # fmt: skip
     p.add_argument("--unroll", type=int, default=25, help="unroll length of --training")
+    p.add_argument("--minibatches", type=int, default=4, help="minibatches of --training")
     p.add_argument(
         "--mujoco-c", type=int, default=0, metavar="BATCH",
         help="also time MuJoCo C on all CPU cores for this many rollouts",
@@ -268,6 +272,14 @@ def main(argv: list[str] | None = None) -> dict:
     header = f"{'batch':>7} {'compile reset s':>15} {'compile step s':>14} {'env steps/s':>12}"
     print(header + f" {'physics steps/s':>15} {'limit env steps/s':>17} {'env/limit':>9}")
     rows, limits = [], []
+    result = {"machine": info, "scenario": args.scenario, "env": rows, "physics": limits}
+
+    def save() -> None:
+        # After every row: a run cut short still leaves what it measured.
+        if args.out:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps(result, indent=2) + "\n")
+
     for b in args.batch:
         r = measure_env(env, b, args.steps, repeats=args.repeats)
         rows.append(r)
@@ -281,9 +293,12 @@ def main(argv: list[str] | None = None) -> dict:
             ratio = r["env_steps_per_s"] / lim["env_steps_per_s"]
             line += f" {lim['env_steps_per_s']:>17.0f} {ratio:>9.2f}"
         print(line, flush=True)
-    result = {"machine": info, "scenario": args.scenario, "env": rows, "physics": limits}
+        save()
     if args.training:
-        result["training"] = _training_rows(env, args.training, args.unroll)
+        result["training"] = []
+        _training_rows(
+            env, args.training, args.unroll, args.minibatches, result["training"], save
+        )
     result["peak_memory_bytes"] = peak_memory_bytes()
     if args.mujoco_c:
         c = measure_mujoco_c(env, args.mujoco_c, args.steps)
@@ -292,9 +307,8 @@ def main(argv: list[str] | None = None) -> dict:
             f"MuJoCo C, {c['threads']} threads, {c['batch']} rollouts: "
             f"{c['env_steps_per_s']:.0f} env steps/s ({c['physics_steps_per_s']:.0f} physics)"
         )
+    save()
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=2) + "\n")
         print(f"wrote {args.out}")
     return result
 

@@ -296,9 +296,7 @@ def main(argv: list[str] | None = None) -> dict:
         save()
     if args.training:
         result["training"] = []
-        _training_rows(
-            env, args.training, args.unroll, args.minibatches, result["training"], save
-        )
+        _training_rows(env, args.training, args.unroll, args.minibatches, result["training"], save)
     result["peak_memory_bytes"] = peak_memory_bytes()
     if args.mujoco_c:
         c = measure_mujoco_c(env, args.mujoco_c, args.steps)

@@ -75,8 +75,6 @@ class TeamEnv:
     def __init__(self, config: ScenarioConfig):
         self.config = config
         sc = config.scene
-        self.mj_model, self.index = scene.build_model(sc)
-        self.mjx_model = mjx.put_model(self.mj_model)
         self.num_agents = sc.num_agents
         self.action_size = scene.NUM_JOINTS
         self.observation_size = observations.observation_size(sc.num_agents)
@@ -90,9 +88,11 @@ class TeamEnv:
         num_levels, num_variants = self.terrain_heights.shape[:2]
         self.num_levels = num_levels
         self._heights = jp.asarray(self.terrain_heights)
-        # Flat-only scenarios (straight, curve) keep the compiled model's own
-        # heightfield: no per-environment gather of terrain into the model.
+        # Flat-only scenarios (straight, curve) stand on a plane: fewer contacts
+        # than a heightfield and no per-environment gather of terrain per step.
         self.flat = not np.any(self.terrain_heights)
+        self.mj_model, self.index = scene.build_model(sc, flat=self.flat)
+        self.mjx_model = mjx.put_model(self.mj_model)
         self._hfield_data = jp.asarray(
             self.terrain_heights.reshape(num_levels, num_variants, -1) / sc.terrain_max_height
         )
@@ -116,6 +116,8 @@ class TeamEnv:
 
     def use_terrain(self, level: int, variant: int) -> None:
         """Puts terrain ``(level, variant)`` into ``mj_model`` (for MuJoCo C and rendering)."""
+        if self.flat:
+            return  # a plane: every level of a flat curriculum is the same ground
         self.mj_model.hfield_data[:] = np.asarray(self._hfield_data[level, variant])
 
     def heights_at(self, level: jax.Array, variant: jax.Array) -> jax.Array:

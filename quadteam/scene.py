@@ -1,4 +1,4 @@
-"""The team scene: N robots from ``envs/robot.xml`` under a payload, on a heightfield.
+"""The team scene: N robots from ``envs/robot.xml`` under a payload, on a heightfield or plane.
 
 Built with :class:`mujoco.MjSpec` from the one robot description, so the robot
 is described once and attached N times (prefix ``a{i}_``).  The scene follows
@@ -211,11 +211,17 @@ class SceneIndex:
     payload_qpos: np.ndarray  # [7]
     payload_qvel: np.ndarray  # [6]
     terrain_geom: int
-    hfield: int
+    hfield: int  # -1 where the terrain is a plane
 
 
-def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
-    """The team scene as an editable MjSpec (robots, payload, heightfield)."""
+def build_spec(cfg: SceneConfig, flat: bool = False) -> mujoco.MjSpec:
+    """The team scene as an editable MjSpec (robots, payload, terrain).
+
+    The terrain is a heightfield, or with ``flat`` a plane at z = 0: the same
+    ground for a scenario that never leaves level 0 of a flat curriculum, at
+    a fraction of MJX's collision and solver cost (a sphere or capsule on a
+    heightfield gets up to four contact slots, on a plane one or two).
+    """
     spec = mujoco.MjSpec()
     spec.modelname = f"quadteam_{cfg.num_agents}"
     spec.option.timestep = cfg.timestep
@@ -230,7 +236,7 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
     ref_payload = restitution_solref(cfg.restitution_payload, cfg.contact_frequency)
     friction = [cfg.friction, 0.005, 0.0001]
 
-    _add_terrain(spec, cfg, ref_terrain, friction)
+    _add_terrain(spec, cfg, ref_terrain, friction, flat)
     spec.worldbody.add_light(
         pos=[0, 0, 6], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
     )
@@ -275,20 +281,23 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
     return spec
 
 
-def _add_terrain(spec: mujoco.MjSpec, cfg: SceneConfig, solref, friction) -> None:
-    nrow, ncol = cfg.grid_shape
+def _add_terrain(spec: mujoco.MjSpec, cfg: SceneConfig, solref, friction, flat: bool) -> None:
     sx, sy = 0.5 * cfg.terrain_size[0], 0.5 * cfg.terrain_size[1]
-    spec.add_hfield(
-        name="terrain",
-        size=[sx, sy, cfg.terrain_max_height, 0.1],
-        nrow=nrow,
-        ncol=ncol,
-        userdata=[0.0] * (nrow * ncol),
-    )
+    if flat:
+        shape = {"type": mujoco.mjtGeom.mjGEOM_PLANE, "size": [sx, sy, 0.1]}
+    else:
+        nrow, ncol = cfg.grid_shape
+        spec.add_hfield(
+            name="terrain",
+            size=[sx, sy, cfg.terrain_max_height, 0.1],
+            nrow=nrow,
+            ncol=ncol,
+            userdata=[0.0] * (nrow * ncol),
+        )
+        shape = {"type": mujoco.mjtGeom.mjGEOM_HFIELD, "hfieldname": "terrain"}
     spec.worldbody.add_geom(
         name="terrain",
-        type=mujoco.mjtGeom.mjGEOM_HFIELD,
-        hfieldname="terrain",
+        **shape,
         pos=[cfg.terrain_center[0], cfg.terrain_center[1], 0.0],
         contype=1,
         conaffinity=0,
@@ -298,9 +307,9 @@ def _add_terrain(spec: mujoco.MjSpec, cfg: SceneConfig, solref, friction) -> Non
     )
 
 
-def build_model(cfg: SceneConfig) -> tuple[mujoco.MjModel, SceneIndex]:
-    """Compiles the scene; returns the model and its address table."""
-    model = build_spec(cfg).compile()
+def build_model(cfg: SceneConfig, flat: bool = False) -> tuple[mujoco.MjModel, SceneIndex]:
+    """Compiles the scene (``flat``: see :func:`build_spec`); returns model and addresses."""
+    model = build_spec(cfg, flat).compile()
     return model, scene_index(model, cfg.num_agents)
 
 
@@ -348,7 +357,7 @@ def scene_index(model: mujoco.MjModel, num_agents: int) -> SceneIndex:
         payload_qpos=payload.qposadr[0] + np.arange(7),
         payload_qvel=payload.dofadr[0] + np.arange(6),
         terrain_geom=model.geom("terrain").id,
-        hfield=model.hfield("terrain").id,
+        hfield=model.hfield("terrain").id if model.nhfield else -1,
     )
 
 

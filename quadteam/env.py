@@ -13,7 +13,11 @@ a fall, a dropped or tipped payload, a non-finite simulation state (recorded
 as ``event/nan``) or after ``episode_length`` steps (truncation); the
 environment then resets itself, keeping its terrain level, and the returned
 state carries the new episode's first observation with the ending step's
-reward and ``done = 1`` (Brax's auto-reset convention).
+reward and ``done = 1`` (Brax's auto-reset convention).  Of a just-reset
+state's ``mjx.Data`` the fields the next ``mjx.step`` reads (positions,
+velocities, controls, warm start, time) are the new episode's; derived ones
+(``xpos``, contacts, ...) still describe the ended episode's last step until
+that next step recomputes them.
 
 Only this module knows MJX's data layout; everything it computes goes
 through the pure functions of :mod:`quadteam.targets`,
@@ -283,11 +287,14 @@ class TeamEnv:
         done = state.done > 0
 
         def pick(fresh, old):
-            if isinstance(old, np.ndarray):  # static layout fields of mjx.Data
-                return old
             return jp.where(done, fresh, old)
 
-        data = jax.tree.map(pick, data0, state.data)
+        # Of mjx.Data only what the next mjx.step reads is swapped in (the
+        # rest it recomputes): selecting the whole constraint workspace of
+        # every environment every step costs as much memory traffic again.
+        data = state.data.replace(
+            **{k: pick(getattr(data0, k), getattr(state.data, k)) for k in _CARRIED_DATA}
+        )
         info = jax.tree.map(pick, info0, state.info)
         info["rng"] = rng
         info["truncation"] = state.info["truncation"]

@@ -76,9 +76,13 @@ class SceneConfig:
     control_dt: float = 0.01
     """Policy period: 100 Hz (Section IV-A)."""
     solver_iterations: int = 4
-    """Newton iterations of MuJoCo's constraint solver."""
-    ls_iterations: int = 8
-    """Line-search iterations of the solver."""
+    """Newton iterations of MuJoCo's constraint solver.  Fewer let the payload
+    slide on its supports: under 2 s of swinging actions MJX with 3 drifts
+    7 cm from an accurate MuJoCo C run (100 iterations), with 2 or 1 (MuJoCo
+    Playground's locomotion setting) 0.7-1.7 m; with 4 it stays within 1.4 cm."""
+    ls_iterations: int = 5
+    """Line-search iterations of the solver (5 tracks that accurate run as
+    closely as 8 did)."""
     terrain_size: tuple[float, float] = (16.0, 12.0)
     """Heightfield extent along x and y."""
     terrain_center: tuple[float, float] = (3.0, 0.0)

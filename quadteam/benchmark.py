@@ -270,16 +270,26 @@ def main(argv: list[str] | None = None) -> dict:
     info = machine()
     print(f"quadteam env benchmark: {args.scenario} on {info['device']} ({info['platform']})")
     header = f"{'batch':>7} {'compile reset s':>15} {'compile step s':>14} {'env steps/s':>12}"
-    print(header + f" {'physics steps/s':>15} {'limit env steps/s':>17} {'env/limit':>9}")
     rows, limits = [], []
     result = {"machine": info, "scenario": args.scenario, "env": rows, "physics": limits}
 
     def save() -> None:
         # After every row: a run cut short still leaves what it measured.
+        result["peak_memory_bytes"] = peak_memory_bytes()
         if args.out:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(json.dumps(result, indent=2) + "\n")
 
+    if args.mujoco_c:  # first: seconds of CPU, and no compile to wait for
+        c = measure_mujoco_c(env, args.mujoco_c, args.steps)
+        result["mujoco_c"] = c
+        print(
+            f"MuJoCo C, {c['threads']} threads, {c['batch']} rollouts: "
+            f"{c['env_steps_per_s']:.0f} env steps/s ({c['physics_steps_per_s']:.0f} physics)",
+            flush=True,
+        )
+        save()
+    print(header + f" {'physics steps/s':>15} {'limit env steps/s':>17} {'env/limit':>9}")
     for b in args.batch:
         r = measure_env(env, b, args.steps, repeats=args.repeats)
         rows.append(r)
@@ -297,14 +307,6 @@ def main(argv: list[str] | None = None) -> dict:
     if args.training:
         result["training"] = []
         _training_rows(env, args.training, args.unroll, args.minibatches, result["training"], save)
-    result["peak_memory_bytes"] = peak_memory_bytes()
-    if args.mujoco_c:
-        c = measure_mujoco_c(env, args.mujoco_c, args.steps)
-        result["mujoco_c"] = c
-        print(
-            f"MuJoCo C, {c['threads']} threads, {c['batch']} rollouts: "
-            f"{c['env_steps_per_s']:.0f} env steps/s ({c['physics_steps_per_s']:.0f} physics)"
-        )
     save()
     if args.out:
         print(f"wrote {args.out}")

@@ -188,10 +188,30 @@ def test_adaptive_curriculum_moves_levels_at_reset(rough, batch):
     np.testing.assert_array_equal(rough.env._level_after(state), batch.info["next_level"])
 
 
-def test_flat_scenario_steps_without_swapping_terrain():
+def test_flat_scenario_stands_on_a_plane_and_agrees_with_mujoco_c(rough):
+    """Flat scenarios get a plane (fewer contact slots than a heightfield).
+
+    Same tolerance as on the heightfield: 50 control steps of a swinging gait
+    under MJX and MuJoCo C, trunks and payload within 2 cm.
+    """
     env = quadteam.make_env("straight")
     assert env.flat and env.model_at(jp.int32(0), jp.int32(1)) is env.mjx_model
+    assert env.mj_model.geom_type[env.index.terrain_geom] == mujoco.mjtGeom.mjGEOM_PLANE
+    assert env.mj_model.nhfield == 0 and env.index.hfield == -1
+    assert env._data0.ncon < rough.env._data0.ncon
+
     state = jax.jit(env.reset)(jax.random.PRNGKey(3))
-    state = jax.jit(env.step)(state, jp.zeros((4, 12)))
+    step = jax.jit(env.step)
+    data = mujoco_data_like(env, state)
+    idx = env.index
+    for t in range(50):
+        a = _wiggle(t)
+        state = step(state, jp.asarray(a, jp.float32))
+        data.ctrl[idx.actuators.ravel()] = (scene.STANDING_POSE + 0.5 * a).ravel()
+        for _ in range(env.config.scene.n_substeps):
+            mujoco.mj_step(env.mj_model, data)
+        if t == 0:
+            np.testing.assert_allclose(state.obs[:, 0], scene.STANDING_HEIGHT, atol=0.02)
     assert bool(jp.all(jp.isfinite(state.obs))) and float(state.done) == 0.0
-    np.testing.assert_allclose(state.obs[:, 0], scene.STANDING_HEIGHT, atol=0.02)
+    bodies = np.concatenate([idx.root_qpos[:, :3].ravel(), idx.payload_qpos[:3]])
+    assert np.abs(np.asarray(state.data.qpos)[bodies] - data.qpos[bodies]).max() < 0.02

@@ -96,7 +96,13 @@ def test_a_new_run_refuses_to_overwrite_an_old_one(runs):
         train_cli.main([*ARGS, "--num_iterations", "1", "--run-dir", str(whole)])
 
 
-def test_bad_command_line_values_are_named():
+def test_bad_command_line_values_are_named(tmp_path):
+    with pytest.raises(SystemExit, match="time_limit_s"):
+        train_cli.main(["--time-limit", "-1", "--no-progress"])
+    bad = tmp_path / "bad.toml"
+    bad.write_text('time_limit_s = "ten minutes"\n')
+    with pytest.raises(SystemExit, match="time_limit_s"):
+        train_cli.main(["--config", str(bad), "--no-progress"])
     with pytest.raises(SystemExit, match="num_envs"):
         train_cli.main(["--num_envs", "0", "--no-progress"])
     with pytest.raises(SystemExit, match="payload_mass"):

@@ -3,7 +3,8 @@
 Every field of :class:`quadteam.ppo.train.TrainConfig` is a flag
 (``--num_envs 64``, ``--policy centralized``); scenario fields are set with
 ``--env NAME=VALUE`` (``--env payload_mass=10 --env forward_speed=0.5,1.0``).
-A config file (``train/configs/<name>.toml``) gives the starting values.
+A config file (``train/configs/<name>.toml``) gives the starting values, and
+may set ``time_limit_s`` (``--time-limit`` overrides it).
 ``--resume RUN_DIR`` continues a run from its latest checkpoint.
 """
 
@@ -78,11 +79,11 @@ def _read_config(name: str) -> dict:
         return tomllib.load(f)
 
 
-def _run(env, cfg: TrainConfig, run_dir: Path, resume: bool, args) -> dict:
+def _run(env, cfg: TrainConfig, run_dir: Path, resume: bool, args, time_limit=None) -> dict:
     try:
         return runner.train(
             env, cfg, run_dir, resume=resume, progress=not args.no_progress,
-            time_limit_s=args.time_limit,
+            time_limit_s=time_limit,
         )  # fmt: skip
     except (FileExistsError, CheckpointError, runner.TrainingDiverged) as e:
         raise SystemExit(f"error: {e}") from None
@@ -100,7 +101,7 @@ def main(argv: list[str] | None = None) -> dict:
             }
             train_cfg = dataclasses.replace(train_cfg, **overrides)
             env = quadteam.make_env(scenario_cfg)
-            return _run(env, train_cfg, args.resume, True, args)
+            return _run(env, train_cfg, args.resume, True, args, args.time_limit)
 
         file_cfg = _read_config(args.config)
         scenario = args.scenario or file_cfg.get("scenario", "straight")
@@ -121,6 +122,11 @@ def main(argv: list[str] | None = None) -> dict:
             net["hidden"] = tuple(net["hidden"])
         train_cfg = TrainConfig(**fields, network=NetworkConfig(**net))
         env = quadteam.make_env(load_scenario(scenario, **env_overrides))
+        time_limit = args.time_limit
+        if time_limit is None:
+            time_limit = file_cfg.get("time_limit_s")
+        if time_limit is not None and not (isinstance(time_limit, int | float) and time_limit >= 0):
+            raise ValueError(f"time_limit_s={time_limit!r} must be a number of seconds >= 0")
     except (ValueError, TypeError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
 
@@ -129,7 +135,9 @@ def main(argv: list[str] | None = None) -> dict:
         or Path("runs") / f"{scenario}-{train_cfg.policy}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
     print(f"run directory: {run_dir}", flush=True)
-    last = _run(env, train_cfg, run_dir, False, args)
+    if time_limit is not None:
+        print(f"time limit: {time_limit:.0f} s of training (compilation excluded)", flush=True)
+    last = _run(env, train_cfg, run_dir, False, args, time_limit)
     print(
         f"done: {last.get('iteration')} iterations, {last.get('env_steps')} env steps, "
         f"return {last.get('episode/return', float('nan')):.3f}, "

@@ -79,6 +79,13 @@ def _read_config(name: str) -> dict:
         return tomllib.load(f)
 
 
+def _time_limit(value):
+    """A run's time limit in seconds (None: none), or ValueError naming it."""
+    if value is not None and not (isinstance(value, int | float) and value >= 0):
+        raise ValueError(f"time_limit_s={value!r} must be a number of seconds >= 0")
+    return value
+
+
 def _run(env, cfg: TrainConfig, run_dir: Path, resume: bool, args, time_limit=None) -> dict:
     try:
         return runner.train(
@@ -101,7 +108,7 @@ def main(argv: list[str] | None = None) -> dict:
             }
             train_cfg = dataclasses.replace(train_cfg, **overrides)
             env = quadteam.make_env(scenario_cfg)
-            return _run(env, train_cfg, args.resume, True, args, args.time_limit)
+            return _run(env, train_cfg, args.resume, True, args, _time_limit(args.time_limit))
 
         file_cfg = _read_config(args.config)
         scenario = args.scenario or file_cfg.get("scenario", "straight")
@@ -121,12 +128,10 @@ def main(argv: list[str] | None = None) -> dict:
         if "hidden" in net:
             net["hidden"] = tuple(net["hidden"])
         train_cfg = TrainConfig(**fields, network=NetworkConfig(**net))
+        time_limit = _time_limit(
+            args.time_limit if args.time_limit is not None else file_cfg.get("time_limit_s")
+        )
         env = quadteam.make_env(load_scenario(scenario, **env_overrides))
-        time_limit = args.time_limit
-        if time_limit is None:
-            time_limit = file_cfg.get("time_limit_s")
-        if time_limit is not None and not (isinstance(time_limit, int | float) and time_limit >= 0):
-            raise ValueError(f"time_limit_s={time_limit!r} must be a number of seconds >= 0")
     except (ValueError, TypeError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
 

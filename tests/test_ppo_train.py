@@ -113,11 +113,34 @@ def test_decentralized_trees_differ_after_training():
 @pytest.mark.parametrize(
     "field, value",
     [("num_envs", 0), ("policy", "mixed"), ("discount", 1.5), ("clip_epsilon", 0.0),
-     ("learning_rate", -1.0), ("curriculum_every", -1)],
+     ("learning_rate", -1.0), ("curriculum_every", -1), ("learning_rate_schedule", "cosine"),
+     ("desired_kl", 0.0)],
 )  # fmt: skip
 def test_bad_train_config_names_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         TrainConfig(**{field: value})
+
+
+@pytest.mark.parametrize("desired_kl, moves", [(1e-9, "down"), (10.0, "up")])
+def test_adaptive_learning_rate_follows_the_kl(desired_kl, moves):
+    """rsl_rl's rule: a KL far over the target shrinks the rate, far under grows it."""
+    cfg = dataclasses.replace(SMALL, learning_rate_schedule="adaptive", desired_kl=desired_kl)
+    trainer = make_train(PointTeam(), cfg)
+    state = trainer.init(jax.random.PRNGKey(0))
+    state, metrics = trainer.iteration(state)
+    lr = float(state.opt_state.hyperparams["learning_rate"])
+    steps = cfg.num_epochs * cfg.num_minibatches
+    # The first minibatch acts with the behaviour policy itself (KL 0, which
+    # is under any target); every later one sees the policy it has moved.
+    expected = SMALL.learning_rate * (1.5 ** (1 - (steps - 1)) if moves == "down" else 1.5**steps)
+    np.testing.assert_allclose(lr, np.clip(expected, 1e-5, 1e-2), rtol=1e-5)
+    assert np.isfinite(float(metrics["optimizer/learning_rate"]))
+
+
+def test_fixed_learning_rate_stays():
+    trainer = make_train(PointTeam(), SMALL)
+    state, _ = trainer.iteration(trainer.init(jax.random.PRNGKey(0)))
+    np.testing.assert_allclose(float(state.opt_state.hyperparams["learning_rate"]), 3e-3)
 
 
 def test_minibatches_must_divide_the_batch():

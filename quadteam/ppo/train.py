@@ -43,6 +43,16 @@ from quadteam.ppo.networks import (
 from quadteam.ppo.normalizer import RunningStats, init_stats, preprocessor, update_stats
 from quadteam.ppo.rollout import EpisodeStats, init_episode_stats, make_policy, rollout
 
+LR_SCHEDULES = ("fixed", "adaptive")
+LR_BOUNDS = (1e-5, 1e-2)
+
+
+def adapt_learning_rate(lr: jax.Array, approx_kl: jax.Array, desired_kl: float) -> jax.Array:
+    """rsl_rl's adaptive rule: one minibatch's step of the learning rate."""
+    lr = jp.where(approx_kl > 2.0 * desired_kl, lr / 1.5, lr)
+    lr = jp.where(approx_kl < 0.5 * desired_kl, lr * 1.5, lr)
+    return jp.clip(lr, *LR_BOUNDS)
+
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
@@ -65,7 +75,13 @@ class TrainConfig:
     gae_lambda: float = 0.95
     """GAE lambda (Table I)."""
     learning_rate: float = 5e-4
-    """Adam step size (Table I)."""
+    """Adam step size (Table I); the initial one under the adaptive schedule."""
+    learning_rate_schedule: str = "fixed"
+    """``fixed`` (Table I) or ``adaptive``: rsl_rl's (legged_gym's) KL rule,
+    per minibatch the rate / 1.5 when the approximate KL passes 2 x
+    ``desired_kl``, x 1.5 when under half of it, kept in [1e-5, 1e-2]."""
+    desired_kl: float = 0.01
+    """KL target of the adaptive schedule."""
     clip_epsilon: float = 0.2
     """PPO clip parameter (Table I)."""
     vf_coefficient: float = 0.5
@@ -110,6 +126,13 @@ class TrainConfig:
             raise ValueError(f"curriculum_every={self.curriculum_every} must be >= 0")
         if self.max_grad_norm <= 0:
             raise ValueError(f"max_grad_norm={self.max_grad_norm} must be positive")
+        if self.learning_rate_schedule not in LR_SCHEDULES:
+            raise ValueError(
+                f"learning_rate_schedule={self.learning_rate_schedule!r} is unknown; "
+                f"choose one of {LR_SCHEDULES}"
+            )
+        if not self.desired_kl > 0:
+            raise ValueError(f"desired_kl={self.desired_kl} must be positive")
 
     @property
     def env_steps_per_iteration(self) -> int:
@@ -180,7 +203,10 @@ class Trainer(NamedTuple):
 def make_train(env: Any, cfg: TrainConfig) -> Trainer:
     """Builds the PPO trainer of ``cfg`` for ``env`` (see the module docstring)."""
     nets = make_networks(env, cfg)
-    optimizer = optax.adam(cfg.learning_rate)
+    # The rate lives in the optimizer state, so the adaptive schedule can move
+    # it inside the jitted iteration and checkpoints carry it.
+    optimizer = optax.inject_hyperparams(optax.adam)(learning_rate=cfg.learning_rate)
+    adaptive_lr = cfg.learning_rate_schedule == "adaptive"
     mesh = mesh_for(cfg.num_envs)
     num_devices = mesh.devices.size
     per_device = cfg.num_envs // num_devices
@@ -249,10 +275,17 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
     def sgd_step(carry, batch):
         params, opt_state, stats = carry
         grads, metrics = jax.grad(loss_fn, has_aux=True)(params, stats, batch)
+        if adaptive_lr:  # from the KL of the policy that acted to the current one
+            lr = adapt_learning_rate(
+                opt_state.hyperparams["learning_rate"], metrics["loss/approx_kl"], cfg.desired_kl
+            )
+            hyper = {**opt_state.hyperparams, "learning_rate": lr}
+            opt_state = opt_state._replace(hyperparams=hyper)
         grads, norm = clip_grads(grads, cfg.max_grad_norm, per_agent_clip)
         updates, opt_state = optimizer.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
         metrics["loss/grad_norm"] = jp.mean(norm)
+        metrics["optimizer/learning_rate"] = opt_state.hyperparams["learning_rate"]
         return (params, opt_state, stats), metrics
 
     def epoch(carry, key, data):

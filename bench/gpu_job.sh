@@ -1,0 +1,63 @@
+#!/usr/bin/env bash
+# Everything one GPU lease should yield, written under one output folder as
+# it goes, so a call cut short keeps what was finished:
+#
+#   bench/gpu_job.sh train OUT   the ten-minute walking run (straight, 8 kg,
+#                                train/configs/gpu.toml, TRAIN_S seconds of
+#                                training, default 400), checkpointed at the end;
+#                                OUT gets config.json, policy.npz,
+#                                metrics.jsonl and train.log
+#   bench/gpu_job.sh bench OUT   the benchmark rows at batch 4096 (env,
+#                                physics limit, the three training layouts,
+#                                brax's PPO, MuJoCo C on the host's cores),
+#                                written to OUT/gpu.json after every row
+#   bench/gpu_job.sh all OUT     both, in that order
+#
+# Each part runs under its own time limit; a failure of one part does not
+# stop the other.  The deterministic evaluation of the returned policy runs
+# anywhere afterwards (python -m train.evaluate OUT_RUN --episodes 16).
+set -u
+part=${1:-all}
+out=${2:-${OUT:-gpu-out}}
+mkdir -p "$out"
+export PYTHONUNBUFFERED=1
+py=${PYTHON:-python3}
+train_s=${TRAIN_S:-400}
+status=0
+
+log() { echo "[gpu_job $(date +%H:%M:%S)] $*" | tee -a "$out/job.log"; }
+
+run_train() {
+  local run=runs/gpu-straight
+  rm -rf "$run"
+  log "train: ${train_s} s of training into $run"
+  local t0=$SECONDS
+  # Compilation is excluded from the time limit; allow it 150 s on top.
+  timeout $((train_s + 150)) "$py" -m train.train --config gpu --run-dir "$run" \
+    --time-limit "$train_s" --no-progress >"$out/train.log" 2>&1
+  local rc=$?
+  log "train: exit $rc after $((SECONDS - t0)) s"
+  for f in config.json policy.npz metrics.jsonl; do
+    [ -f "$run/$f" ] && cp "$run/$f" "$out/$f"
+  done
+  return $rc
+}
+
+run_bench() {
+  log "bench: batch 4096 rows into $out/gpu.json"
+  local t0=$SECONDS
+  timeout 560 "$py" -m quadteam.benchmark --batch 4096 --steps 50 --training 4096 \
+    --unroll 25 --minibatches 8 --mujoco-c 1024 --out "$out/gpu.json" >"$out/bench.log" 2>&1
+  local rc=$?
+  log "bench: exit $rc after $((SECONDS - t0)) s"
+  return $rc
+}
+
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv >"$out/job.log" 2>&1 || true
+case "$part" in
+  train) run_train || status=1 ;;
+  bench) run_bench || status=1 ;;
+  all) run_train || status=1; run_bench || status=1 ;;
+  *) echo "usage: bench/gpu_job.sh train|bench|all [OUT]" >&2; exit 2 ;;
+esac
+exit $status

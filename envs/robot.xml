@@ -171,5 +171,23 @@
     <framelinvel name="RF_foot_vel" objtype="site" objname="RF_foot"/>
     <framelinvel name="LH_foot_vel" objtype="site" objname="LH_foot"/>
     <framelinvel name="RH_foot_vel" objtype="site" objname="RH_foot"/>
+    <!-- What the environment reads besides qpos/qvel, the same under MJX and
+         MuJoCo C (quadteam/physics.py): foot positions, actuator forces. -->
+    <framepos name="LF_foot_pos" objtype="site" objname="LF_foot"/>
+    <framepos name="RF_foot_pos" objtype="site" objname="RF_foot"/>
+    <framepos name="LH_foot_pos" objtype="site" objname="LH_foot"/>
+    <framepos name="RH_foot_pos" objtype="site" objname="RH_foot"/>
+    <actuatorfrc name="LF_HAA_frc" actuator="LF_HAA"/>
+    <actuatorfrc name="LF_HFE_frc" actuator="LF_HFE"/>
+    <actuatorfrc name="LF_KFE_frc" actuator="LF_KFE"/>
+    <actuatorfrc name="RF_HAA_frc" actuator="RF_HAA"/>
+    <actuatorfrc name="RF_HFE_frc" actuator="RF_HFE"/>
+    <actuatorfrc name="RF_KFE_frc" actuator="RF_KFE"/>
+    <actuatorfrc name="LH_HAA_frc" actuator="LH_HAA"/>
+    <actuatorfrc name="LH_HFE_frc" actuator="LH_HFE"/>
+    <actuatorfrc name="LH_KFE_frc" actuator="LH_KFE"/>
+    <actuatorfrc name="RH_HAA_frc" actuator="RH_HAA"/>
+    <actuatorfrc name="RH_HFE_frc" actuator="RH_HFE"/>
+    <actuatorfrc name="RH_KFE_frc" actuator="RH_KFE"/>
   </sensor>
 </mujoco>

@@ -1,11 +1,17 @@
-"""``make bench``: throughput of the jitted, batched environment.
+"""``make bench``: throughput of the jitted, batched environment, per physics backend.
 
-For each batch size: compile seconds of ``reset`` and of a ``steps``-long
-``lax.scan`` of ``step`` under uniform random actions (reported apart), then
-the steady-state env steps per second of that scan (physics steps are
-``n_substeps`` times as many).  Prints a table and writes JSON.
+For each backend (``--backend mjx mujoco``) and batch size: compile seconds
+of ``reset`` and of a ``steps``-long ``lax.scan`` of ``step`` under uniform
+random actions (reported apart), then the steady-state env steps per second
+of that scan (physics steps are ``n_substeps`` times as many); the physics
+limit (the simulator alone on the same scene and batch); and with
+``--training`` whole PPO iterations of each layout.  Under MuJoCo C every
+row also says where the time went: the seconds inside the physics callback
+(``physics_s``; of them ``pool_s`` stepping on the thread pool, the rest
+copying arrays in and out) and the remainder, JAX's own work.  Prints a
+table and writes JSON after every row.
 
-    python -m quadteam.benchmark --batch 1024 4096 --steps 100 --out bench.json
+    python -m quadteam.benchmark --backend mjx mujoco --batch 64 --steps 20 --out bench.json
 """
 
 from __future__ import annotations
@@ -20,7 +26,30 @@ import jax
 import jax.numpy as jp
 import numpy as np
 
+from quadteam import physics
 from quadteam.env import TeamEnv, make_env
+
+
+def _physics_clock(env: TeamEnv) -> dict:
+    """A copy of the MuJoCo C callback's counters (zeros under MJX)."""
+    timing = getattr(env.physics, "timing", None)
+    return dict(timing) if timing else {"seconds": 0.0, "pool_seconds": 0.0}
+
+
+def _time_split(env: TeamEnv, before: dict, wall: float, per: int = 1) -> dict:
+    """Seconds in the physics callback, on the pool, and the rest, per ``per`` calls."""
+    if env.backend != "mujoco":
+        return {}
+    after = _physics_clock(env)
+    spent = (after["seconds"] - before["seconds"]) / per
+    pool = (after["pool_seconds"] - before["pool_seconds"]) / per
+    return {
+        "physics_s": spent,
+        "pool_s": pool,
+        "copy_s": spent - pool,
+        "jax_s": wall - spent,
+        "physics_fraction": spent / wall,
+    }
 
 
 def measure_env(env: TeamEnv, batch: int, steps: int, seed: int = 0, repeats: int = 2) -> dict:
@@ -51,14 +80,18 @@ def measure_env(env: TeamEnv, batch: int, steps: int, seed: int = 0, repeats: in
 
     state, rewards = run_c(state, key_run)  # warm-up run
     jax.block_until_ready(rewards)
-    best = float("inf")
+    best, split = float("inf"), {}
     for r in range(repeats):
+        clock = _physics_clock(env)
         t0 = time.perf_counter()
         state, rewards = run_c(state, jax.random.fold_in(key_run, r))
         jax.block_until_ready(rewards)
-        best = min(best, time.perf_counter() - t0)
+        wall = time.perf_counter() - t0
+        if wall < best:
+            best, split = wall, _time_split(env, clock, wall)
     env_steps = batch * steps
     return {
+        "backend": env.backend,
         "batch": batch,
         "steps": steps,
         "compile_reset_s": reset_compile,
@@ -68,15 +101,20 @@ def measure_env(env: TeamEnv, batch: int, steps: int, seed: int = 0, repeats: in
         "physics_steps_per_s": env_steps * env.config.scene.n_substeps / best,
         "mean_reward": float(jp.mean(rewards)),
         "finite": bool(jp.all(jp.isfinite(rewards))),
+        **split,
     }
 
 
 def measure_physics(env: TeamEnv, batch: int, steps: int, repeats: int = 2) -> dict:
-    """The physics limit: ``mjx.step`` alone on the same scene, fixed standing controls.
+    """The physics limit: the simulator alone on the same scene, fixed standing controls.
 
-    ``steps`` control steps' worth (``n_substeps`` physics steps each) in one
-    ``lax.scan``; no targets, rewards, observations, terrain lookup or resets.
+    ``steps`` control steps' worth (``n_substeps`` physics steps each); no
+    targets, rewards, observations, terrain lookup or resets.  MJX: one
+    ``lax.scan`` of ``mjx.step``.  MuJoCo C: the backend's thread pool called
+    from Python with NumPy arrays, as the callback is, without JAX.
     """
+    if env.backend == "mujoco":
+        return _measure_pool(env, batch, steps, repeats)
     from mujoco import mjx
 
     n_sub = env.config.scene.n_substeps
@@ -104,6 +142,7 @@ def measure_physics(env: TeamEnv, batch: int, steps: int, repeats: int = 2) -> d
         data = jax.block_until_ready(run_c(data))
         best = min(best, time.perf_counter() - t0)
     return {
+        "backend": env.backend,
         "batch": batch,
         "steps": steps,
         "compile_s": compile_s,
@@ -111,6 +150,35 @@ def measure_physics(env: TeamEnv, batch: int, steps: int, repeats: int = 2) -> d
         "physics_steps_per_s": batch * steps * n_sub / best,
         "env_steps_per_s": batch * steps / best,
         "finite": bool(jp.all(jp.isfinite(data.qpos))),
+    }
+
+
+def _measure_pool(env: TeamEnv, batch: int, steps: int, repeats: int) -> dict:
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
+    d = jax.device_get(state.data)
+    args = [np.asarray(getattr(d, k)) for k in ("qpos", "qvel", "act", "ctrl", "qacc_warmstart")]
+    time_, level, variant = np.asarray(d.time), np.zeros(batch, int), np.zeros(batch, int)
+    pool = env.physics
+    best = float("inf")
+    for _ in range(repeats):
+        qpos, qvel, act, ctrl, warm = args
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            qpos, qvel, act, warm, time_, _ = pool._host_step(
+                qpos, qvel, act, ctrl, warm, time_, level, variant
+            )
+        best = min(best, time.perf_counter() - t0)
+    n_sub = env.config.scene.n_substeps
+    return {
+        "backend": env.backend,
+        "batch": batch,
+        "steps": steps,
+        "threads": pool.threads,
+        "compile_s": 0.0,
+        "run_s": best,
+        "physics_steps_per_s": batch * steps * n_sub / best,
+        "env_steps_per_s": batch * steps / best,
+        "finite": bool(np.all(np.isfinite(qpos))),
     }
 
 
@@ -139,12 +207,14 @@ def measure_training(
     compile_s = time.perf_counter() - t0
     state, metrics = compiled(state)  # warm-up
     jax.block_until_ready(metrics)
+    clock = _physics_clock(env)
     t0 = time.perf_counter()
     for _ in range(iterations):
         state, metrics = compiled(state)
     jax.block_until_ready(metrics)
     per_iteration = (time.perf_counter() - t0) / iterations
     return {
+        "backend": env.backend,
         "policy": policy,
         "num_envs": num_envs,
         "unroll_length": unroll_length,
@@ -152,6 +222,7 @@ def measure_training(
         "iteration_s": per_iteration,
         "env_steps_per_s": cfg.env_steps_per_iteration / per_iteration,
         "finite": bool(jp.isfinite(metrics["loss/total"])),
+        **_time_split(env, clock, per_iteration, per=iterations),
     }
 
 
@@ -170,7 +241,7 @@ def measure_mujoco_c(env: TeamEnv, batch: int, steps: int, threads: int | None =
     import mujoco
     from mujoco import rollout as mj_rollout
 
-    threads = threads or _cpu_count()
+    threads = threads or physics.cpu_threads()
     model = env.mj_model
     env.use_terrain(0, 0)
     data = mujoco.MjData(model)
@@ -208,14 +279,8 @@ def machine() -> dict:
         "device_count": jax.device_count(),
         "jax": jax.__version__,
         "python": platform.python_version(),
-        "host_cpus": _cpu_count(),
+        "host_cpus": physics.cpu_threads(),
     }
-
-
-def _cpu_count() -> int:
-    import os
-
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
 
 def _training_rows(
@@ -224,26 +289,38 @@ def _training_rows(
     """Appends one row per layout and brax's PPO to ``rows``, calling ``save`` after each."""
     from quadteam.brax_compat import measure_brax_ppo
 
-    print(f"{'training':>15} {'compile s':>9} {'s/iteration':>11} {'env steps/s':>12}")
+    print(
+        f"{'training':>15} {env.backend:>8} {'compile s':>9} {'s/iteration':>11} "
+        f"{'env steps/s':>12} {'in physics':>10}"
+    )
     for policy in ("decentralized", "centralized", "shared"):
         r = measure_training(env, policy, num_envs, unroll, num_minibatches=minibatches)
         rows.append(r)
         save()
+        share = f"{r['physics_fraction']:>10.0%}" if "physics_fraction" in r else ""
         print(
-            f"{policy:>15} {r['compile_iteration_s']:>9.1f} {r['iteration_s']:>11.3f} "
-            f"{r['env_steps_per_s']:>12.0f}",
+            f"{policy:>15} {'':>8} {r['compile_iteration_s']:>9.1f} {r['iteration_s']:>11.3f} "
+            f"{r['env_steps_per_s']:>12.0f} {share}",
             flush=True,
         )
     b = measure_brax_ppo(env, num_envs, unroll, num_minibatches=minibatches, iterations=12)
     b["policy"] = "brax stock PPO (one agent, 48 actions)"
+    b["backend"] = env.backend
     rows.append(b)
     save()
-    print(f"{'brax ppo.train':>15} {'':>9} {'':>11} {b['env_steps_per_s']:>12.0f}", flush=True)
+    print(
+        f"{'brax ppo.train':>15} {'':>8} {'':>9} {'':>11} {b['env_steps_per_s']:>12.0f}",
+        flush=True,
+    )
 
 
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="straight")
+    p.add_argument(
+        "--backend", nargs="+", choices=physics.BACKENDS, default=["auto"],
+        help="physics backends to measure, in one run (default auto: mujoco on a CPU)",
+    )  # fmt: skip
     p.add_argument("--batch", type=int, nargs="+", default=[64])
     p.add_argument("--steps", type=int, default=50, help="env steps per timed scan")
     p.add_argument("--repeats", type=int, default=2)
@@ -266,10 +343,13 @@ def main(argv: list[str] | None = None) -> dict:
     if args.steps < 1:
         p.error(f"--steps {args.steps}: must be at least 1")
 
-    env = make_env(args.scenario)
+    backends = list(dict.fromkeys(physics.resolve_backend(b) for b in args.backend))
+    envs = {b: make_env(args.scenario, backend=b) for b in backends}
     info = machine()
-    print(f"quadteam env benchmark: {args.scenario} on {info['device']} ({info['platform']})")
-    header = f"{'batch':>7} {'compile reset s':>15} {'compile step s':>14} {'env steps/s':>12}"
+    print(
+        f"quadteam env benchmark: {args.scenario} on {info['device']} ({info['platform']}), "
+        f"physics: {', '.join(backends)}"
+    )
     rows, limits = [], []
     result = {"machine": info, "scenario": args.scenario, "env": rows, "physics": limits}
 
@@ -281,32 +361,42 @@ def main(argv: list[str] | None = None) -> dict:
             args.out.write_text(json.dumps(result, indent=2) + "\n")
 
     if args.mujoco_c:  # first: seconds of CPU, and no compile to wait for
+        env = next(iter(envs.values()))
         c = measure_mujoco_c(env, args.mujoco_c, args.steps)
         result["mujoco_c"] = c
         print(
-            f"MuJoCo C, {c['threads']} threads, {c['batch']} rollouts: "
+            f"MuJoCo C open loop (mujoco.rollout), {c['threads']} threads, {c['batch']} rollouts: "
             f"{c['env_steps_per_s']:.0f} env steps/s ({c['physics_steps_per_s']:.0f} physics)",
             flush=True,
         )
         save()
-    print(header + f" {'physics steps/s':>15} {'limit env steps/s':>17} {'env/limit':>9}")
-    for b in args.batch:
-        r = measure_env(env, b, args.steps, repeats=args.repeats)
-        rows.append(r)
-        line = (
-            f"{b:>7} {r['compile_reset_s']:>15.1f} {r['compile_step_scan_s']:>14.1f} "
-            f"{r['env_steps_per_s']:>12.0f} {r['physics_steps_per_s']:>15.0f}"
-        )
-        if not args.no_physics:
-            lim = measure_physics(env, b, args.steps, repeats=args.repeats)
-            limits.append(lim)
-            ratio = r["env_steps_per_s"] / lim["env_steps_per_s"]
-            line += f" {lim['env_steps_per_s']:>17.0f} {ratio:>9.2f}"
-        print(line, flush=True)
-        save()
+    print(
+        f"{'backend':>8} {'batch':>6} {'compile reset s':>15} {'compile step s':>14} "
+        f"{'env steps/s':>12} {'limit env steps/s':>17} {'env/limit':>9} {'in physics':>10}"
+    )
+    for backend, env in envs.items():
+        for b in args.batch:
+            r = measure_env(env, b, args.steps, repeats=args.repeats)
+            rows.append(r)
+            line = (
+                f"{backend:>8} {b:>6} {r['compile_reset_s']:>15.1f} "
+                f"{r['compile_step_scan_s']:>14.1f} {r['env_steps_per_s']:>12.0f}"
+            )
+            if not args.no_physics:
+                lim = measure_physics(env, b, args.steps, repeats=args.repeats)
+                limits.append(lim)
+                ratio = r["env_steps_per_s"] / lim["env_steps_per_s"]
+                line += f" {lim['env_steps_per_s']:>17.0f} {ratio:>9.2f}"
+            if "physics_fraction" in r:
+                line += f" {r['physics_fraction']:>10.0%}"
+            print(line, flush=True)
+            save()
     if args.training:
         result["training"] = []
-        _training_rows(env, args.training, args.unroll, args.minibatches, result["training"], save)
+        for env in envs.values():
+            _training_rows(
+                env, args.training, args.unroll, args.minibatches, result["training"], save
+            )
     save()
     if args.out:
         print(f"wrote {args.out}")

@@ -18,6 +18,7 @@ import typing
 from pathlib import Path
 from typing import Any
 
+from quadteam.physics import BACKENDS
 from quadteam.rewards import Sharpness, Weights
 from quadteam.scene import STANDING_HEIGHT, SceneConfig
 from quadteam.terrain import TerrainConfig
@@ -108,10 +109,18 @@ class ScenarioConfig:
     """Control steps per episode before truncation (Section IV-A: 400)."""
     action_scale: float = 0.5
     """Desired joint position = standing pose + action_scale * action (rad)."""
+    backend: str = "auto"
+    """Physics: ``mjx`` (MuJoCo MJX, jitted), ``mujoco`` (MuJoCo C on every CPU
+    core) or ``auto`` (``mujoco`` on a CPU, ``mjx`` on an accelerator); see
+    :mod:`quadteam.physics`."""
 
     def __post_init__(self):
         if self.episode_length < 1:
             raise ValueError(f"episode_length={self.episode_length} must be at least 1")
+        if self.backend not in BACKENDS:
+            raise ValueError(
+                f"backend={self.backend!r} is unknown; choose one of {', '.join(BACKENDS)}"
+            )
         if not self.action_scale > 0:
             raise ValueError(f"action_scale={self.action_scale} must be positive")
         if self.terrain.zscale_max > self.scene.terrain_max_height:

@@ -36,7 +36,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from quadteam import observations, rewards, scene, spatial, targets, terrain
+from quadteam import observations, physics, rewards, scene, spatial, targets, terrain
 from quadteam.config import ScenarioConfig, load_scenario
 
 
@@ -96,10 +96,17 @@ class TeamEnv:
         # than a heightfield and no per-environment gather of terrain per step.
         self.flat = not np.any(self.terrain_heights)
         self.mj_model, self.index = scene.build_model(sc, flat=self.flat)
-        self.mjx_model = mjx.put_model(self.mj_model)
-        self._hfield_data = jp.asarray(
-            self.terrain_heights.reshape(num_levels, num_variants, -1) / sc.terrain_max_height
+        # Heightfield data of every (level, variant), normalized by the
+        # elevation scale as MuJoCo stores it; None on a plane.
+        self._hfield_data = (
+            None
+            if self.flat
+            else self.terrain_heights.reshape(num_levels, num_variants, -1) / sc.terrain_max_height
         )
+        self.physics = physics.make_physics(
+            config.backend, self.mj_model, self._hfield_data, sc.n_substeps
+        )
+        self.backend = self.physics.name
         self.terrain_origin = (
             sc.terrain_center[0] - 0.5 * sc.terrain_size[0],
             sc.terrain_center[1] - 0.5 * sc.terrain_size[1],
@@ -108,21 +115,32 @@ class TeamEnv:
         self._vertices = jp.asarray(scene.vertex_offsets(sc.num_agents, sc.vertex_radius))
         self._standing = jp.asarray(scene.STANDING_POSE)
         self._qpos0 = jp.asarray(scene.standing_qpos(self.mj_model, self.index, sc))
-        self._data0 = mjx.make_data(self.mjx_model)
+        self._data0 = self.physics.make_data()
 
     # --- model and terrain --------------------------------------------------
 
+    @property
+    def mjx_model(self) -> mjx.Model:
+        """The MJX model (``mjx`` backend only)."""
+        return self._mjx_physics().mjx_model
+
     def model_at(self, level: jax.Array, variant: jax.Array) -> mjx.Model:
-        """The MJX model with the heightfield of terrain ``(level, variant)``."""
-        if self.flat:
-            return self.mjx_model
-        return self.mjx_model.replace(hfield_data=self._hfield_data[level, variant])
+        """The MJX model with the heightfield of terrain ``(level, variant)`` (``mjx`` only)."""
+        return self._mjx_physics().model_at(level, variant)
+
+    def _mjx_physics(self) -> physics.MjxPhysics:
+        if not isinstance(self.physics, physics.MjxPhysics):
+            raise ValueError(
+                f"this environment runs on the {self.backend!r} backend; an MJX model "
+                "needs backend='mjx'"
+            )
+        return self.physics
 
     def use_terrain(self, level: int, variant: int) -> None:
         """Puts terrain ``(level, variant)`` into ``mj_model`` (for MuJoCo C and rendering)."""
         if self.flat:
             return  # a plane: every level of a flat curriculum is the same ground
-        self.mj_model.hfield_data[:] = np.asarray(self._hfield_data[level, variant])
+        self.mj_model.hfield_data[:] = self._hfield_data[level, variant]
 
     def heights_at(self, level: jax.Array, variant: jax.Array) -> jax.Array:
         """``[nrow, ncol]`` terrain heights of ``(level, variant)``."""
@@ -212,13 +230,9 @@ class TeamEnv:
         """One control step: action ``[A, 12]`` in, the next state out."""
         cfg = self.config
         info = state.info
-        model = self.model_at(info["level"], info["variant"])
+        action = self._check_action(action)
         data = state.data.replace(ctrl=self._ctrl(state.data.ctrl, action))
-
-        def physics_step(d, _):
-            return mjx.step(model, d), None
-
-        data, _ = jax.lax.scan(physics_step, data, None, length=cfg.scene.n_substeps)
+        data = self.physics.step(data, info["level"], info["variant"])
         finite = jp.all(jp.isfinite(data.qpos)) & jp.all(jp.isfinite(data.qvel))
 
         heights = self.heights_at(info["level"], info["variant"])
@@ -276,6 +290,13 @@ class TeamEnv:
         state = State(data, obs, reward, done, metrics, info)
         return self._auto_reset(state)
 
+    def _check_action(self, action: jax.Array) -> jax.Array:
+        """The action as ``[A, 12]``, or a ValueError saying what was expected (trace time)."""
+        want = (self.num_agents, self.action_size)
+        if jp.shape(action) != want:
+            raise ValueError(f"action has shape {jp.shape(action)}; expected {want}")
+        return action
+
     def _ctrl(self, ctrl: jax.Array, action: jax.Array) -> jax.Array:
         """Desired joint positions: standing pose + action_scale * action."""
         target = self._standing + self.config.action_scale * action  # [A, 12]
@@ -293,7 +314,7 @@ class TeamEnv:
         # rest it recomputes): selecting the whole constraint workspace of
         # every environment every step costs as much memory traffic again.
         data = state.data.replace(
-            **{k: pick(getattr(data0, k), getattr(state.data, k)) for k in _CARRIED_DATA}
+            **{k: pick(getattr(data0, k), getattr(state.data, k)) for k in physics.CARRIED}
         )
         info = jax.tree.map(pick, info0, state.info)
         info["rng"] = rng
@@ -326,7 +347,7 @@ class TeamEnv:
         whole constraint workspace.
         """
         d = state.data
-        data = {k: getattr(d, k) for k in _CARRIED_DATA if getattr(d, k).size}
+        data = {k: getattr(d, k) for k in physics.CARRIED if getattr(d, k).size}
         return {
             "data": data,
             **{k: getattr(state, k) for k in ("obs", "reward", "done")},
@@ -349,7 +370,7 @@ class TeamEnv:
 
     # --- what the step reads ------------------------------------------------
 
-    def _kinematics(self, data: mjx.Data, heights: jax.Array) -> Kinematics:
+    def _kinematics(self, data, heights: jax.Array) -> Kinematics:
         idx = self.index
         qpos, qvel = data.qpos, data.qvel
         root = qpos[idx.root_qpos]  # [A, 7]
@@ -377,7 +398,7 @@ class TeamEnv:
             payload_terrain=self.terrain_height(heights, payload[:2]),
         )
 
-    def _foot_contact(self, data: mjx.Data, heights: jax.Array) -> jax.Array:
+    def _foot_contact(self, data, heights: jax.Array) -> jax.Array:
         """``[A, 4]``: 1 where a foot touches the terrain.
 
         Read from geometry, not from MJX's contact list: a foot is in contact
@@ -385,7 +406,7 @@ class TeamEnv:
         surface beneath it.  This is the same under MJX and MuJoCo C, whose
         contact lists differ in layout.
         """
-        foot = data.geom_xpos[self.index.foot_geoms]  # [A, 4, 3]
+        foot = data.sensordata[self.index.foot_pos_sensor]  # [A, 4, 3]
         gap = foot[..., 2] - self.terrain_height(heights, foot[..., :2]) - scene.FOOT_RADIUS
         return (gap < FOOT_CONTACT_MARGIN).astype(jp.float32)
 
@@ -412,7 +433,7 @@ class TeamEnv:
 
     def _reward_terms(self, data, kin: Kinematics, info, contact, heights, tgt):
         idx = self.index
-        foot_pos = data.geom_xpos[idx.foot_geoms]  # [A, 4, 3]
+        foot_pos = data.sensordata[idx.foot_pos_sensor]  # [A, 4, 3]
         foot_vel = data.sensordata[idx.foot_vel_sensor]  # [A, 4, 3]
         return rewards.reward_terms(
             vertex_target=tgt["vertex"],
@@ -426,7 +447,7 @@ class TeamEnv:
             yaw_error_history=info["yaw_error_history"],
             height_target=tgt["height"],
             agent_height=kin.agent_pos[:, 2],
-            joint_torque=data.actuator_force[idx.actuators],
+            joint_torque=data.sensordata[idx.actuator_force_sensor],
             foot_height=foot_pos[..., 2],
             foot_terrain_height=self.terrain_height(heights, foot_pos[..., :2]),
             foot_velocity=foot_vel,
@@ -496,8 +517,6 @@ _PROGRESS = (
     "episode/commanded_distance",
     "terrain/level",
 )
-# The mjx.Data fields one step carries to the next (the rest it recomputes).
-_CARRIED_DATA = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "time")
 
 
 def make_env(scenario: str | ScenarioConfig = "straight", **overrides: Any) -> TeamEnv:

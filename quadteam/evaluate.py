@@ -20,6 +20,7 @@ import jax.numpy as jp
 import mujoco
 import numpy as np
 
+from quadteam import physics
 from quadteam.config import load_scenario
 from quadteam.env import TeamEnv
 from quadteam.ppo import runner
@@ -46,12 +47,16 @@ class EvalConfig:
     seed: int = 0
     window: tuple[float, float] = (2.0, 4.0)
     """Seconds over which the mean forward speed is taken."""
+    backend: str = "auto"
+    """Physics to evaluate under, whichever trained the policy (sim-to-sim):
+    ``mjx``, ``mujoco`` or ``auto`` (see :mod:`quadteam.physics`)."""
 
     def __post_init__(self):
         if self.episodes < 1:
             raise ValueError(f"episodes={self.episodes} must be at least 1")
         if self.payload_mass is not None and self.payload_mass <= 0:
             raise ValueError(f"payload_mass={self.payload_mass} must be positive")
+        physics.resolve_backend(self.backend)  # a ValueError naming an unknown one
         lo, hi = self.window
         if not 0 <= lo < hi:
             raise ValueError(f"window={self.window} needs 0 <= start < end")
@@ -74,13 +79,14 @@ def eval_env(run_dir: Path, ec: EvalConfig) -> TeamEnv:
     levels = base.terrain.num_levels
     overrides["initial_level"] = levels - 1 if ec.level is None else ec.level
     overrides["terrain.curriculum"] = "fixed"
+    overrides["backend"] = physics.resolve_backend(ec.backend)
     return TeamEnv(load_scenario(name, **overrides))
 
 
 def evaluate(run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True) -> dict:
     """Rolls out the run's final policy; writes and returns the summary."""
     run_dir = Path(run_dir)
-    _, train_cfg = runner.load_config(run_dir)
+    trained, train_cfg = runner.load_config(run_dir)
     env = eval_env(run_dir, ec)
     nets = make_networks(env, train_cfg)
     params, stats = runner.load_policy(run_dir, nets.init(jax.random.PRNGKey(0)))
@@ -99,6 +105,9 @@ def evaluate(run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True) -
     summary = {
         "run_dir": str(run_dir),
         "scenario": env.config.name,
+        "backend": env.backend,
+        "trained_backend": trained.backend,
+        "seed": ec.seed,
         "payload_mass": env.config.scene.payload_mass,
         "command": {
             "forward_speed": env.config.command.forward_speed[0],
@@ -130,7 +139,7 @@ def _tag(s: dict) -> str:
     c = s["command"]
     return (
         f"{s['scenario']}_m{s['payload_mass']:g}_v{c['forward_speed']:g}"
-        f"_w{c['yaw_rate']:g}_z{s['zscale']:g}"
+        f"_w{c['yaw_rate']:g}_z{s['zscale']:g}_{s['backend']}_n{s['episodes']}_s{s['seed']}"
     )
 
 

@@ -212,6 +212,8 @@ class SceneIndex:
     actuators: np.ndarray  # [A, 12]
     foot_geoms: np.ndarray  # [A, 4]
     foot_vel_sensor: np.ndarray  # [A, 4, 3] sensordata addresses
+    foot_pos_sensor: np.ndarray  # [A, 4, 3]
+    actuator_force_sensor: np.ndarray  # [A, 12]
     payload_qpos: np.ndarray  # [7]
     payload_qvel: np.ndarray  # [6]
     terrain_geom: int
@@ -323,16 +325,13 @@ def scene_index(model: mujoco.MjModel, num_agents: int) -> SceneIndex:
     def jnt(name):
         return model.joint(name)
 
-    root_qpos, root_qvel, joint_qpos, joint_qvel, acts, feet, foot_vel, trunks = (
-        [],
-        [],
-        [],
-        [],
-        [],
-        [],
-        [],
-        [],
-    )
+    root_qpos, root_qvel, joint_qpos, joint_qvel, acts, feet, trunks = [], [], [], [], [], [], []
+    foot_vel, foot_pos, force = [], [], []
+
+    def sensor(name):
+        s = model.sensor(name)
+        return s.adr[0] + np.arange(s.dim[0])
+
     for i in range(num_agents):
         p = f"a{i}_"
         root = jnt(p + "root")
@@ -342,9 +341,9 @@ def scene_index(model: mujoco.MjModel, num_agents: int) -> SceneIndex:
         joint_qvel.append([jnt(p + n).dofadr[0] for n in JOINT_NAMES])
         acts.append([model.actuator(p + n).id for n in JOINT_NAMES])
         feet.append([model.geom(f"{p}{leg}_foot").id for leg in LEG_NAMES])
-        foot_vel.append(
-            [model.sensor(f"{p}{leg}_foot_vel").adr[0] + np.arange(3) for leg in LEG_NAMES]
-        )
+        foot_vel.append([sensor(f"{p}{leg}_foot_vel") for leg in LEG_NAMES])
+        foot_pos.append([sensor(f"{p}{leg}_foot_pos") for leg in LEG_NAMES])
+        force.append([sensor(f"{p}{n}_frc")[0] for n in JOINT_NAMES])
         trunks.append(model.body(p + "trunk").id)
     payload = jnt("payload_root")
     return SceneIndex(
@@ -358,6 +357,8 @@ def scene_index(model: mujoco.MjModel, num_agents: int) -> SceneIndex:
         actuators=np.array(acts),
         foot_geoms=np.array(feet),
         foot_vel_sensor=np.array(foot_vel),
+        foot_pos_sensor=np.array(foot_pos),
+        actuator_force_sensor=np.array(force),
         payload_qpos=payload.qposadr[0] + np.arange(7),
         payload_qvel=payload.dofadr[0] + np.arange(6),
         terrain_geom=model.geom("terrain").id,

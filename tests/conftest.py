@@ -27,6 +27,18 @@ class Compiled:
 
 
 @pytest.fixture(scope="session")
-def rough():
-    """The terrain scenario with three levels (zScale 0, 0.05, 0.10)."""
-    return Compiled(quadteam.make_env("terrain", zscale_max=0.1))
+def rough_mjx():
+    """The terrain scenario with three levels (zScale 0, 0.05, 0.10) on MJX."""
+    return Compiled(quadteam.make_env("terrain", zscale_max=0.1, backend="mjx"))
+
+
+@pytest.fixture(scope="session")
+def rough_c():
+    """The same scenario on MuJoCo C (the CPU backend)."""
+    return Compiled(quadteam.make_env("terrain", zscale_max=0.1, backend="mujoco"))
+
+
+@pytest.fixture(scope="session", params=["mjx", "mujoco"])
+def rough(request):
+    """The environment contract holds for both backends: tests taking this run twice."""
+    return request.getfixturevalue("rough_mjx" if request.param == "mjx" else "rough_c")

@@ -1,7 +1,9 @@
 """The environment contract, physics sanity and MJX against MuJoCo C.
 
 One environment (terrain scenario, levels zScale 0, 0.05, 0.10) is compiled
-once for the session; a batch of three holds one environment per level.
+once for the session per backend, and every test taking ``rough`` runs
+under both (MJX and MuJoCo C); a batch of three holds one environment per
+level.
 """
 
 import jax
@@ -176,7 +178,9 @@ def test_observation_reads_what_it_says(rough, batch):
 def test_adaptive_curriculum_moves_levels_at_reset(rough, batch):
     """Under the adaptive curriculum a reset promotes a team that covered its
     commanded distance and demotes one that stood still."""
-    adaptive = quadteam.make_env("terrain", zscale_max=0.1, **{"terrain.curriculum": "adaptive"})
+    adaptive = quadteam.make_env(
+        "terrain", zscale_max=0.1, backend=rough.env.backend, **{"terrain.curriculum": "adaptive"}
+    )
     metrics = {
         **batch.metrics,
         "episode/distance": jp.array([4.0, 0.1, 2.5]),
@@ -188,17 +192,17 @@ def test_adaptive_curriculum_moves_levels_at_reset(rough, batch):
     np.testing.assert_array_equal(rough.env._level_after(state), batch.info["next_level"])
 
 
-def test_flat_scenario_stands_on_a_plane_and_agrees_with_mujoco_c(rough):
+def test_flat_scenario_stands_on_a_plane_and_agrees_with_mujoco_c(rough_mjx):
     """Flat scenarios get a plane (fewer contact slots than a heightfield).
 
     Same tolerance as on the heightfield: 50 control steps of a swinging gait
     under MJX and MuJoCo C, trunks and payload within 2 cm.
     """
-    env = quadteam.make_env("straight")
+    env = quadteam.make_env("straight", backend="mjx")
     assert env.flat and env.model_at(jp.int32(0), jp.int32(1)) is env.mjx_model
     assert env.mj_model.geom_type[env.index.terrain_geom] == mujoco.mjtGeom.mjGEOM_PLANE
     assert env.mj_model.nhfield == 0 and env.index.hfield == -1
-    assert env._data0.ncon < rough.env._data0.ncon
+    assert env._data0.ncon < rough_mjx.env._data0.ncon
 
     state = jax.jit(env.reset)(jax.random.PRNGKey(3))
     step = jax.jit(env.step)

@@ -27,13 +27,15 @@ ARGS = [
 ]  # fmt: skip
 
 
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    root = tmp_path_factory.mktemp("runs")
+@pytest.fixture(scope="module", params=["mujoco", "mjx"])
+def runs(tmp_path_factory, request):
+    """A whole run and a cut-and-resumed one, under each physics backend."""
+    root = tmp_path_factory.mktemp(f"runs-{request.param}")
     whole, cut = root / "whole", root / "cut"
-    train_cli.main([*ARGS, "--num_iterations", "4", "--run-dir", str(whole)])
+    args = [*ARGS, "--backend", request.param]
+    train_cli.main([*args, "--num_iterations", "4", "--run-dir", str(whole)])
     # Stopped by its time limit after the first iteration (checkpointed there).
-    train_cli.main([*ARGS, "--num_iterations", "4", "--time-limit", "0", "--run-dir", str(cut)])
+    train_cli.main([*args, "--num_iterations", "4", "--time-limit", "0", "--run-dir", str(cut)])
     assert sorted(p.name for p in (cut / "checkpoints").iterdir()) == ["1"]
     # A save killed midway leaves a temporary directory; resume must skip it.
     (cut / "checkpoints" / "3.orbax-checkpoint-tmp").mkdir()
@@ -62,6 +64,7 @@ def test_run_directory_is_complete(runs):
     ]  # fmt: skip
     config = json.loads((whole / "config.json").read_text())
     assert config["train"]["num_envs"] == 4 and config["scenario"]["name"] == "terrain"
+    assert config["scenario"]["backend"] in ("mujoco", "mjx")  # resolved, never "auto"
 
 
 def test_resumed_run_equals_the_uninterrupted_one(runs):
@@ -113,8 +116,12 @@ def test_bad_command_line_values_are_named(tmp_path):
 
 @pytest.fixture(scope="module")
 def evaluated(runs):
+    """Evaluated under the other backend than the one that trained it (sim-to-sim)."""
     whole, _ = runs
-    summary = evaluate(whole, EvalConfig(episodes=2, level=2), video=False)
+    trained = json.loads((whole / "config.json").read_text())["scenario"]["backend"]
+    other = {"mujoco": "mjx", "mjx": "mujoco"}[trained]
+    summary = evaluate(whole, EvalConfig(episodes=2, level=2, backend=other), video=False)
+    assert (summary["backend"], summary["trained_backend"]) == (other, trained)
     return whole, summary
 
 

@@ -11,6 +11,7 @@ import json
 import sys
 from pathlib import Path
 
+from quadteam import physics
 from quadteam.evaluate import EvalConfig, evaluate
 
 
@@ -25,11 +26,16 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--episodes", type=int, default=16)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-video", action="store_true")
+    p.add_argument(
+        "--backend", choices=physics.BACKENDS, default="auto",
+        help="physics to evaluate under, whichever trained the policy (default auto)",
+    )  # fmt: skip
     args = p.parse_args(argv)
     try:
         ec = EvalConfig(
             scenario=args.scenario, payload_mass=args.payload_mass, forward_speed=args.speed,
             yaw_rate=args.yaw_rate, level=args.level, episodes=args.episodes, seed=args.seed,
+            backend=args.backend,
         )  # fmt: skip
         summary = evaluate(args.run_dir, ec, video=not args.no_video)
     except (ValueError, FileNotFoundError) as e:

@@ -18,6 +18,7 @@ import tomllib
 from pathlib import Path
 
 import quadteam
+from quadteam import physics
 from quadteam.config import load_scenario
 from quadteam.ppo import runner
 from quadteam.ppo.checkpoint import CheckpointError
@@ -55,7 +56,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run-dir", type=Path, default=None, help="default runs/<scenario>-<time>")
     p.add_argument("--resume", type=Path, default=None, help="continue this run directory")
     p.add_argument("--env", action="append", default=[], metavar="NAME=VALUE")
+    p.add_argument(
+        "--backend", choices=physics.BACKENDS, default=None,
+        help="physics: mjx, mujoco (MuJoCo C on every core) or auto (mujoco on a CPU, "
+        "mjx on an accelerator; the default)",
+    )  # fmt: skip
     p.add_argument("--hidden", default=None, help="network widths, e.g. 128,256,256")
+    p.add_argument(
+        "--init-std", type=float, default=None,
+        help="initial standard deviation of the Gaussian policy (NetworkConfig.init_std)",
+    )  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--time-limit", type=float, default=None, metavar="SECONDS",
@@ -107,6 +117,10 @@ def main(argv: list[str] | None = None) -> dict:
                 if f.name != "network" and getattr(args, f.name) is not None
             }
             train_cfg = dataclasses.replace(train_cfg, **overrides)
+            if args.backend is not None:  # the physics may change on resume (sim-to-sim)
+                scenario_cfg = dataclasses.replace(
+                    scenario_cfg, backend=physics.resolve_backend(args.backend)
+                )
             env = quadteam.make_env(scenario_cfg)
             return _run(env, train_cfg, args.resume, True, args, _time_limit(args.time_limit))
 
@@ -127,10 +141,15 @@ def main(argv: list[str] | None = None) -> dict:
             net["hidden"] = tuple(int(h) for h in args.hidden.split(","))
         if "hidden" in net:
             net["hidden"] = tuple(net["hidden"])
+        if args.init_std is not None:
+            net["init_std"] = args.init_std
         train_cfg = TrainConfig(**fields, network=NetworkConfig(**net))
         time_limit = _time_limit(
             args.time_limit if args.time_limit is not None else file_cfg.get("time_limit_s")
         )
+        backend = args.backend or env_overrides.pop("backend", None) or file_cfg.get("backend")
+        # Recorded resolved in config.json: the run says which physics trained it.
+        env_overrides["backend"] = physics.resolve_backend(backend or "auto")
         env = quadteam.make_env(load_scenario(scenario, **env_overrides))
     except (ValueError, TypeError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
@@ -139,7 +158,7 @@ def main(argv: list[str] | None = None) -> dict:
         args.run_dir
         or Path("runs") / f"{scenario}-{train_cfg.policy}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
-    print(f"run directory: {run_dir}", flush=True)
+    print(f"run directory: {run_dir} (physics: {env.backend})", flush=True)
     if time_limit is not None:
         print(f"time limit: {time_limit:.0f} s of training (compilation excluded)", flush=True)
     last = _run(env, train_cfg, run_dir, False, args, time_limit)

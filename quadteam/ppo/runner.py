@@ -103,10 +103,10 @@ def train(
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    if not resume:
-        if (run_dir / METRICS_FILE).exists():
-            raise FileExistsError(f"{run_dir} already holds a run; pass --resume to continue it")
-        save_config(run_dir, env.config, cfg)
+    if not resume and (run_dir / METRICS_FILE).exists():
+        raise FileExistsError(f"{run_dir} already holds a run; pass --resume to continue it")
+    # On resume too: config.json records what the run continues with.
+    save_config(run_dir, env.config, cfg)
     trainer = make_train(env, cfg)
     mgr = checkpoint.manager(run_dir / "checkpoints", cfg.keep_checkpoints)
 
@@ -126,6 +126,9 @@ def train(
     )  # fmt: skip
     last: dict[str, Any] = {}
     window_start, window_steps = time.perf_counter(), 0
+    # MuJoCo C counts the seconds its callback steps the physics.
+    physics_timing = getattr(getattr(env, "physics", None), "timing", None)
+    window_physics = physics_timing["seconds"] if physics_timing else 0.0
     train_start = time.perf_counter()
     try:
         for it in range(start, cfg.num_iterations):
@@ -148,6 +151,10 @@ def train(
                         "perf/wall_s": time.perf_counter() - t0,
                     }
                 )
+                if physics_timing:
+                    spent = physics_timing["seconds"] - window_physics
+                    host["perf/physics_fraction"] = spent / max(elapsed, 1e-9)
+                    window_physics = physics_timing["seconds"]
                 window_start, window_steps = time.perf_counter(), 0
                 if not math.isfinite(host["loss/total"]):
                     raise TrainingDiverged(

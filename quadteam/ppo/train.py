@@ -106,6 +106,12 @@ class TrainConfig:
     """Checkpoints kept; older ones are deleted."""
     log_every: int = 1
     """Iterations between metric records."""
+    random_initial_step: bool = True
+    """Start each environment's first episode at a random step count in
+    [0, episode_length), as legged_gym does (``init_at_random_ep_len``):
+    otherwise every environment truncates at the same iteration, and each
+    iteration's batch holds one phase of the episode only.  Only the first
+    episodes are shortened; the team still starts standing."""
 
     def __post_init__(self):
         positive = (
@@ -245,6 +251,8 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         params = nets.init(key_params)
         env_keys = jax.random.split(key_envs, cfg.num_envs)
         env_state = jax.jit(jax.vmap(env.reset))(env_keys)
+        if cfg.random_initial_step:
+            env_state = _spread_episodes(env, env_state, jax.random.fold_in(key_envs, 1))
         state = TrainState(
             params=params,
             opt_state=optimizer.init(params),
@@ -359,6 +367,16 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         return new_state, metrics
 
     return Trainer(init, jax.jit(iteration, donate_argnums=0), shard, nets)
+
+
+def _spread_episodes(env: Any, env_state: Any, key: jax.Array) -> Any:
+    """Random step counts in [0, episode_length) for a batch of fresh episodes."""
+    length = getattr(getattr(env, "config", None), "episode_length", None)
+    info = getattr(env_state, "info", None)
+    if length is None or not isinstance(info, dict) or "step" not in info:
+        return env_state  # an environment without episode clocks
+    step = jax.random.randint(key, info["step"].shape, 0, length, dtype=info["step"].dtype)
+    return env_state.replace(info={**info, "step": step})
 
 
 def _rollout_metrics(traj, finished, env_state, num_levels: int) -> dict[str, jax.Array]:

@@ -1,0 +1,259 @@
+"""The seam between the simulator and everything else: one contract, two backends.
+
+A backend advances the team's physics by one control step (``n_substeps``
+physics steps at fixed controls) and hands back what the environment reads:
+positions, velocities and the sensor readings (foot positions and
+velocities, actuator forces; ``envs/robot.xml`` names them).  Targets,
+rewards and observations are computed from those alone, by the same pure
+functions, whichever backend ran.
+
+* ``mjx``: MuJoCo MJX, jitted and batched with the rest of the step (the
+  accelerator path).  Its state is the whole ``mjx.Data``.
+* ``mujoco``: MuJoCo C on every CPU core.  The step leaves XLA through
+  ``jax.pure_callback``; a persistent pool of threads steps the batch's
+  environments with ``mujoco.mj_step``, which releases the GIL.  Its state
+  is :class:`PhysicsData`: the fields one step carries to the next, so an
+  environment state stays a pure value (checkpoints, auto-reset and the
+  jitted trainer work as under MJX).
+* ``auto``: ``mujoco`` where JAX's default platform is the CPU, ``mjx`` on an
+  accelerator.
+
+Both backends read the sensors at the same moment: MuJoCo evaluates them in
+the forward pass at the start of a physics step, so after a control step
+they describe the state before its last integration, under MJX and MuJoCo C
+alike.  A MuJoCo C step that goes unstable (MuJoCo's bad-qacc warning, after
+which it silently resets the data) comes back as non-finite positions, which
+the environment records as ``event/nan`` exactly as it does for MJX.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import jax
+import jax.numpy as jp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+BACKENDS = ("mjx", "mujoco", "auto")
+
+# The mjx.Data fields one step carries to the next (the rest it recomputes).
+CARRIED = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "time")
+_UNSTABLE = (
+    mujoco.mjtWarning.mjWARN_BADQACC,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+)
+
+
+def resolve_backend(name: str) -> str:
+    """``mjx`` or ``mujoco`` for a backend name (``auto`` decided by JAX's platform)."""
+    if name not in BACKENDS:
+        raise ValueError(f"backend={name!r} is unknown; choose one of {', '.join(BACKENDS)}")
+    if name == "auto":
+        return "mujoco" if jax.default_backend() == "cpu" else "mjx"
+    return name
+
+
+@struct.dataclass
+class PhysicsData:
+    """The MuJoCo C backend's physics state of one environment (or a batch).
+
+    The same field names as ``mjx.Data``, so code reading ``data.qpos`` or
+    ``data.sensordata`` does not know which backend ran.
+    """
+
+    qpos: jax.Array  # [nq]
+    qvel: jax.Array  # [nv]
+    act: jax.Array  # [na]
+    ctrl: jax.Array  # [nu]
+    qacc_warmstart: jax.Array  # [nv] the constraint solver's warm start
+    time: jax.Array  # []
+    sensordata: jax.Array  # [nsensordata] read at the last physics step
+
+
+def cpu_threads() -> int:
+    """Cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+class MjxPhysics:
+    """MJX: a ``lax.scan`` of ``mjx.step`` inside the jitted env step."""
+
+    name = "mjx"
+
+    def __init__(self, mj_model: mujoco.MjModel, hfield_data: jax.Array | None, n_substeps: int):
+        self.mjx_model = mjx.put_model(mj_model)
+        self._hfield_data = hfield_data  # [L, V, nrow * ncol] or None (a plane)
+        self.n_substeps = n_substeps
+
+    def make_data(self) -> mjx.Data:
+        return mjx.make_data(self.mjx_model)
+
+    def model_at(self, level: jax.Array, variant: jax.Array) -> mjx.Model:
+        if self._hfield_data is None:
+            return self.mjx_model
+        return self.mjx_model.replace(hfield_data=self._hfield_data[level, variant])
+
+    def step(self, data: mjx.Data, level: jax.Array, variant: jax.Array) -> mjx.Data:
+        model = self.model_at(level, variant)
+
+        def physics_step(d, _):
+            return mjx.step(model, d), None
+
+        data, _ = jax.lax.scan(physics_step, data, None, length=self.n_substeps)
+        return data
+
+
+class MujocoPhysics:
+    """MuJoCo C on a persistent thread pool, reached from JAX by ``pure_callback``.
+
+    One compiled ``MjModel`` per terrain ``(level, variant)`` (a plane: one
+    for all).  Each call splits the batch into one contiguous chunk per
+    thread; a thread loads an environment's carried fields into its own
+    scratch ``MjData``, steps it ``n_substeps`` times and writes the result
+    back.  ``timing`` accumulates the seconds spent in the callback
+    (``seconds``) and, of them, on the pool (``pool_seconds``; the rest is
+    copying arrays in and out).
+    """
+
+    name = "mujoco"
+
+    def __init__(
+        self,
+        mj_model: mujoco.MjModel,
+        hfield_data: np.ndarray | None,
+        n_substeps: int,
+        threads: int | None = None,
+    ):
+        self.n_substeps = n_substeps
+        self.threads = threads or cpu_threads()
+        self._flat = hfield_data is None
+        if self._flat:
+            self._models = [[mj_model]]  # a plane: every level is the same ground
+        else:
+            self._models = [
+                [_with_hfield(mj_model, data) for data in per_level]
+                for per_level in np.asarray(hfield_data)
+            ]
+        m = mj_model
+        self.sizes = {
+            "qpos": m.nq, "qvel": m.nv, "act": m.na, "ctrl": m.nu,
+            "qacc_warmstart": m.nv, "sensordata": m.nsensordata,
+        }  # fmt: skip
+        self._scratch = [mujoco.MjData(mj_model) for _ in range(self.threads)]
+        self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="mujoco")
+        self.timing = {"calls": 0, "env_steps": 0, "seconds": 0.0, "pool_seconds": 0.0}
+
+    def make_data(self) -> PhysicsData:
+        z = {k: jp.zeros(n) for k, n in self.sizes.items()}
+        return PhysicsData(time=jp.zeros(()), **z)
+
+    def step(self, data: PhysicsData, level: jax.Array, variant: jax.Array) -> PhysicsData:
+        shapes = tuple(
+            jax.ShapeDtypeStruct(x.shape, x.dtype)
+            for x in (data.qpos, data.qvel, data.act, data.qacc_warmstart, data.time,
+                      data.sensordata)
+        )  # fmt: skip
+        qpos, qvel, act, warm, time_, sensordata = jax.pure_callback(
+            self._host_step, shapes,
+            data.qpos, data.qvel, data.act, data.ctrl, data.qacc_warmstart, data.time,
+            jp.asarray(level, jp.int32), jp.asarray(variant, jp.int32),
+            vmap_method="broadcast_all",
+        )  # fmt: skip
+        return data.replace(
+            qpos=qpos, qvel=qvel, act=act, qacc_warmstart=warm, time=time_, sensordata=sensordata
+        )
+
+    # --- host side ----------------------------------------------------------
+
+    def _host_step(self, qpos, qvel, act, ctrl, warm, time_, level, variant):
+        """The callback: NumPy arrays with any leading batch shape in, the same out."""
+        t0 = time.perf_counter()
+        lead = np.shape(time_)  # batch dims (none for an unbatched call)
+        n = int(np.prod(lead, dtype=np.int64))
+        state = [np.asarray(x, np.float64).reshape(n, -1) for x in (qpos, qvel, act, ctrl, warm)]
+        time_ = np.asarray(time_, np.float64).reshape(n)
+        if self._flat:
+            level = variant = np.zeros(n, np.int64)
+        else:
+            level = np.broadcast_to(np.asarray(level), lead).reshape(n)
+            variant = np.broadcast_to(np.asarray(variant), lead).reshape(n)
+        sizes = self.sizes
+        out = {
+            "qpos": np.empty((n, sizes["qpos"])),
+            "qvel": np.empty((n, sizes["qvel"])),
+            "act": np.empty((n, sizes["act"])),
+            "qacc_warmstart": np.empty((n, sizes["qvel"])),
+            "time": np.empty(n),
+            "sensordata": np.empty((n, sizes["sensordata"])),
+        }
+        chunks = [c for c in np.array_split(np.arange(n), self.threads) if c.size]
+
+        def work(k: int) -> None:
+            d = self._scratch[k]  # one scratch MjData per chunk: no two threads share one
+            for i in chunks[k]:
+                self._step_one(d, self._models[level[i]][variant[i]], i, state, time_, out)
+
+        t_pool = time.perf_counter()
+        list(self._pool.map(work, range(len(chunks))))
+        self.timing["pool_seconds"] += time.perf_counter() - t_pool
+        self.timing["calls"] += 1
+        self.timing["env_steps"] += n
+        self.timing["seconds"] += time.perf_counter() - t0
+        dtype = np.asarray(qpos).dtype
+        return tuple(
+            out[k].reshape(*lead, *out[k].shape[1:]).astype(dtype)
+            for k in ("qpos", "qvel", "act", "qacc_warmstart", "time", "sensordata")
+        )
+
+    def _step_one(self, d, m, i, state, time_, out) -> None:
+        """Environment ``i``: load its state into scratch ``d``, step model ``m``, read back."""
+        qpos, qvel, act, ctrl, warm = state
+        d.qpos[:] = qpos[i]
+        d.qvel[:] = qvel[i]
+        if m.na:
+            d.act[:] = act[i]
+        d.ctrl[:] = ctrl[i]
+        d.qacc_warmstart[:] = warm[i]
+        d.time = time_[i]
+        before = sum(d.warning[w].number for w in _UNSTABLE)
+        mujoco.mj_step(m, d, self.n_substeps)
+        unstable = sum(d.warning[w].number for w in _UNSTABLE) > before
+        out["qpos"][i] = np.nan if unstable else d.qpos
+        out["qvel"][i] = d.qvel
+        out["act"][i] = d.act
+        out["qacc_warmstart"][i] = d.qacc_warmstart
+        out["time"][i] = d.time
+        out["sensordata"][i] = d.sensordata
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True)
+
+
+def _with_hfield(model: mujoco.MjModel, data: np.ndarray) -> mujoco.MjModel:
+    """A copy of ``model`` whose heightfield holds ``data`` (normalized heights)."""
+    m = copy.deepcopy(model)
+    m.hfield_data[:] = data
+    return m
+
+
+def make_physics(
+    backend: str, mj_model: mujoco.MjModel, hfield_data, n_substeps: int
+) -> MjxPhysics | MujocoPhysics:
+    """The physics of a backend name (``auto`` resolved, see :func:`resolve_backend`)."""
+    name = resolve_backend(backend)
+    if name == "mjx":
+        return MjxPhysics(
+            mj_model, None if hfield_data is None else jp.asarray(hfield_data), n_substeps
+        )
+    return MujocoPhysics(
+        mj_model, None if hfield_data is None else np.asarray(hfield_data), n_substeps
+    )

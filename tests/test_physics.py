@@ -1,0 +1,133 @@
+"""The physics seam: MJX and MuJoCo C behind one environment contract.
+
+From the same reset and the same 50 control steps of a swinging gait, the
+two backends' observations, reward terms and events must agree within the
+tolerances below, on flat ground (a plane) and on rough levels (zScale 0,
+0.05 and 0.10).  They are two simulators (float32 MJX, float64 MuJoCo C with
+float32 state between control steps), so contacts drift apart a little: the
+tolerances are what 50 steps of this gait keep, with about a factor of two
+of margin over what was measured when they were set.
+"""
+
+import jax
+import jax.numpy as jp
+import numpy as np
+import pytest
+from conftest import Compiled
+
+import quadteam
+from quadteam import observations, physics
+
+PHASES = np.linspace(0.0, 2 * np.pi, 48).reshape(4, 12)
+STEPS = 50
+
+# Largest |MJX - MuJoCo C| of each observation field over the 50 steps (SI units).
+OBS_TOLERANCE = {
+    "h": 0.01, "theta": 0.1, "q": 0.15, "qd": 8.0, "v": 0.15, "omega": 1.5,
+    "p_R": 0.03, "h_tgt": 0.005, "v_tgt": 0.08, "e_v": 0.1, "e_w": 0.6, "s_vr": 0.03,
+}  # fmt: skip
+PAYLOAD_TOLERANCE = {"p": 0.02, "theta": 0.01, "v": 0.4, "omega": 0.3}
+# Weighted reward terms, per step; slip sums over the feet in contact, whose
+# flags flip where a foot hovers at the contact margin, so it gets more room.
+REWARD_TOLERANCE = 0.002
+SLIP_TOLERANCE = 0.03
+
+
+def _gait(t):
+    return 0.3 * np.sin(2 * np.pi * t / 50 + PHASES)
+
+
+def _trace(compiled, levels):
+    state = compiled.reset(jax.random.split(jax.random.PRNGKey(0), len(levels)), levels)
+    out = []
+    for t in range(STEPS):
+        action = jp.asarray(np.broadcast_to(_gait(t), (len(levels), 4, 12)), jp.float32)
+        state = compiled.step(state, action)
+        out.append(jax.device_get((state.obs, state.metrics)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def flat_pair():
+    return [Compiled(quadteam.make_env("straight", backend=b)) for b in ("mjx", "mujoco")]
+
+
+def _assert_agree(a, b):
+    obs_a = np.array([o for o, _ in a])  # [T, B, A, 196]
+    obs_b = np.array([o for o, _ in b])
+    agent = slice(0, observations.AGENT_SIZE)  # each row's own block
+    for name, sl in observations.AGENT_SLICES.items():
+        if name == "contact":
+            agree = np.mean(obs_a[..., agent][..., sl] == obs_b[..., agent][..., sl])
+            assert agree > 0.95, f"foot contact flags agree on {agree:.1%}"
+            continue
+        diff = np.abs(obs_a[..., agent][..., sl] - obs_b[..., agent][..., sl]).max()
+        assert diff < OBS_TOLERANCE[name], f"{name}: {diff:.4f}"
+    for name in observations.PAYLOAD_SLICES:
+        p = observations.payload_index(4, name)
+        diff = np.abs(obs_a[..., p] - obs_b[..., p]).max()
+        assert diff < PAYLOAD_TOLERANCE[name], f"payload {name}: {diff:.4f}"
+    for key in a[0][1]:
+        va = np.array([m[key] for _, m in a])
+        vb = np.array([m[key] for _, m in b])
+        if key.startswith("event/"):
+            np.testing.assert_array_equal(va, vb, err_msg=key)
+        elif key.startswith("reward/"):
+            tol = SLIP_TOLERANCE if key == "reward/slip" else REWARD_TOLERANCE
+            assert np.abs(va - vb).max() < tol, f"{key}: {np.abs(va - vb).max():.5f}"
+    # Not vacuous: the gait moves the team and the two traces are not identical.
+    assert np.abs(obs_a[..., 16:28]).max() > 1.0  # joint velocities of the swing
+    assert np.abs(obs_a - obs_b).max() > 0
+
+
+def test_backends_agree_on_flat_ground(flat_pair):
+    mjx_env, c_env = flat_pair
+    levels = jp.zeros(2, jp.int32)
+    _assert_agree(_trace(mjx_env, levels), _trace(c_env, levels))
+
+
+def test_backends_agree_on_rough_levels(rough_mjx, rough_c):
+    levels = jp.arange(3)
+    _assert_agree(_trace(rough_mjx, levels), _trace(rough_c, levels))
+
+
+def test_backend_choice():
+    assert physics.resolve_backend("mjx") == "mjx"
+    assert physics.resolve_backend("mujoco") == "mujoco"
+    # This suite runs on a CPU: auto picks MuJoCo C there.
+    assert jax.default_backend() != "cpu" or physics.resolve_backend("auto") == "mujoco"
+    with pytest.raises(ValueError, match="backend='bullet' is unknown"):
+        physics.resolve_backend("bullet")
+    with pytest.raises(ValueError, match="backend="):
+        quadteam.make_env("straight", backend="bullet")
+
+
+def test_an_mjx_model_is_refused_by_name_on_mujoco_c(rough_c):
+    with pytest.raises(ValueError, match="backend='mjx'"):
+        rough_c.env.model_at(jp.int32(0), jp.int32(0))
+
+
+def test_a_wrong_action_shape_is_named(rough_c):
+    state = rough_c.reset_one(jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match=r"action has shape \(4, 1\); expected \(4, 12\)"):
+        rough_c.env.step(state, jp.zeros((4, 1)))
+
+
+def test_mujoco_c_instability_is_a_nan_event(rough_c):
+    """MuJoCo C resets unstable data itself (a bad-qacc warning), which would
+    look like a teleport: the backend reports it as non-finite instead."""
+    batch = rough_c.reset(jax.random.split(jax.random.PRNGKey(1), 3), jp.arange(3))
+    qvel = batch.data.qvel.at[2, :].set(1e12)  # no solver survives this
+    state = rough_c.step(batch.replace(data=batch.data.replace(qvel=qvel)), jp.zeros((3, 4, 12)))
+    np.testing.assert_array_equal(state.metrics["event/nan"], [0.0, 0.0, 1.0])
+    assert bool(jp.all(jp.isfinite(state.obs))) and bool(jp.all(jp.isfinite(state.data.qpos)))
+
+
+def test_mujoco_c_uses_every_core_and_counts_its_time(rough_c):
+    p = rough_c.env.physics
+    assert p.threads == physics.cpu_threads()
+    before = dict(p.timing)
+    batch = rough_c.reset(jax.random.split(jax.random.PRNGKey(2), 5), jp.zeros(5, jp.int32))
+    rough_c.step(batch, jp.zeros((5, 4, 12)))
+    assert p.timing["env_steps"] - before["env_steps"] == 5
+    assert p.timing["seconds"] > before["seconds"]

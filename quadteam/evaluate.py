@@ -20,7 +20,7 @@ import jax.numpy as jp
 import mujoco
 import numpy as np
 
-from quadteam import physics
+from quadteam import metrics, physics
 from quadteam.config import load_scenario
 from quadteam.env import TeamEnv
 from quadteam.ppo import runner
@@ -120,10 +120,12 @@ def evaluate(run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True) -
         "mean_forward_speed": float(np.sum(speed * mask) / max(np.sum(mask), 1)),
         "mean_yaw_rate": float(np.sum(traj["yaw_rate"][window] * mask) / max(np.sum(mask), 1)),
         "events": {k: int(v) for k, v in traj["events"].items()},
+        "metrics": tracking_metrics(traj, env.config.command, dt, ec.window),
     }
     out_dir = run_dir / "eval"
     out_dir.mkdir(exist_ok=True)
     tag = _tag(summary)
+    summary["trajectory"] = f"{tag}.npz"
     np.savez_compressed(
         out_dir / f"{tag}.npz",
         **{k: v for k, v in traj.items() if k not in ("events", "qpos0")},
@@ -133,6 +135,45 @@ def evaluate(run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True) -
         summary["video"] = render_video(env, traj["qpos0"], out_dir / tag)
     (out_dir / f"{tag}.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+# Left-front knee (KFE) in each agent's 12 joints (scene.JOINT_NAMES): Fig. 8.
+KNEE = 2
+
+
+def tracking_metrics(traj: dict, command, dt: float, window: tuple[float, float]) -> dict:
+    """The paper's figures as numbers (:mod:`quadteam.metrics`), over an evaluation.
+
+    Per-episode values are averaged over the episodes that have one (a fall
+    leaves the settling time undefined; ``settled`` counts those that settled
+    at all).  Speeds in m/s, yaw rates in rad/s, times in s.
+    """
+    alive = traj["alive"]
+    v_cmd, w_cmd = command.forward_speed[0], command.yaw_rate[0]
+    speed, yaw = traj["forward_speed"], traj["yaw_rate"]
+    settle_v = metrics.settling_time(speed, v_cmd, alive, dt)
+    # A yaw rate of -0.2 rad/s gets a band of 0.05 rad/s at least: 10 % of it
+    # (0.02) is below the payload's sway at a walking gait.
+    settle_w = metrics.settling_time(yaw, w_cmd, alive, dt, min_band=0.05)
+    jerk = metrics.mean_squared_jerk(traj["joint_angles"], alive, dt)  # [N, A]
+
+    def mean(x):
+        x = np.asarray(x, float)
+        x = x[np.isfinite(x)]
+        return float(x.mean()) if x.size else None
+
+    return {
+        "speed_settling_time": mean(settle_v),
+        "speed_settled": int(np.sum(np.isfinite(settle_v))),
+        "speed_rms_error": mean(metrics.window_rms_error(speed, v_cmd, alive, dt, window)),
+        "speed_std": mean(metrics.window_std(speed, alive, dt, window)),
+        "yaw_rate_settling_time": mean(settle_w),
+        "yaw_rate_settled": int(np.sum(np.isfinite(settle_w))),
+        "yaw_rate_rms_error": mean(metrics.window_rms_error(yaw, w_cmd, alive, dt, window)),
+        "joint_jerk_per_agent": [mean(j) for j in jerk.T],
+        "joint_jerk": mean(jerk),
+        "knee_similarity": mean(metrics.knee_similarity(traj["joint_angles"][..., KNEE], alive)),
+    }
 
 
 def _tag(s: dict) -> str:
@@ -179,6 +220,12 @@ def _rollout(env: TeamEnv, policy, ec: EvalConfig) -> dict[str, np.ndarray]:
     return traj
 
 
+# Why the offscreen renderer could not start, once it has failed: MuJoCo
+# aborts the process on a second attempt to create a GL context after a
+# failed one, so the first failure is remembered instead of retried.
+_NO_GL: str | None = None
+
+
 def render_video(env: TeamEnv, qpos: np.ndarray, stem: Path, fps: int = 50) -> str | None:
     """Renders ``qpos [T, nq]`` from the chase camera; returns the file or None.
 
@@ -186,11 +233,15 @@ def render_video(env: TeamEnv, qpos: np.ndarray, stem: Path, fps: int = 50) -> s
     on a GPU machine, ``osmesa`` on a CPU).  Without one it says so and
     returns None; the trajectory is written regardless.
     """
+    global _NO_GL
     model = env.mj_model
-    try:
-        renderer = mujoco.Renderer(model, height=360, width=640)
-    except Exception as e:  # noqa: BLE001 - every GL failure means the same here
-        print(f"no video: MuJoCo's offscreen renderer needs an OpenGL backend ({e})")
+    if _NO_GL is None:
+        try:
+            renderer = mujoco.Renderer(model, height=360, width=640)
+        except Exception as e:  # noqa: BLE001 - every GL failure means the same here
+            _NO_GL = str(e)
+    if _NO_GL is not None:
+        print(f"no video: MuJoCo's offscreen renderer needs an OpenGL backend ({_NO_GL})")
         return None
     data = mujoco.MjData(model)
     every = max(1, int(round(1.0 / (fps * env.dt))))

@@ -96,7 +96,9 @@ def plot_tracking(summary: dict[str, Any], traj: dict[str, np.ndarray], fig=None
         ax.set_title(title)
         ax.legend(fontsize=7)
     ax = fig.add_subplot(1, 3, 3)
-    knee = traj["joint_angles"][:, 0, :, 2]  # episode 0, every agent, LF KFE
+    # Episode 0, every agent's LF KFE, masked after the episode ends (a fall
+    # resets the environment and the trace would go on into a new episode).
+    knee = np.where(alive[:, 0, None], traj["joint_angles"][:, 0, :, 2], np.nan)
     for a in range(knee.shape[1]):
         ax.plot(t, knee[:, a], label=f"agent {a}")
     ax.set_xlabel("time (s)")
@@ -104,3 +106,62 @@ def plot_tracking(summary: dict[str, Any], traj: dict[str, np.ndarray], fig=None
     ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+def plot_sweep(run_dir: Path, name: str = "sweep", out: Path | None = None) -> Path:
+    """The sweep's traces, one line per cell, saved as ``run_dir/sweep/<name>.png``.
+
+    Forward speed against time for straight and terrain runs (Figs. 4, 6, 7),
+    and the yaw rate too where a cell commands one (Fig. 5); the mean over the
+    cell's episodes, each masked after its end, dashed lines the commands.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    run_dir = Path(run_dir)
+    rows = sweep_rows(run_dir, name)
+    turning = any(r["yaw_rate"] != 0 for r in rows)
+    fig, axes = plt.subplots(1, 2 if turning else 1, figsize=(12 if turning else 7, 3.8))
+    axes = np.atleast_1d(axes)
+    for r in rows:
+        with np.load(run_dir / "eval" / r["trajectory"]) as f:
+            alive = f["alive"] > 0
+            t = np.arange(alive.shape[0]) * float(f["dt"])
+            series = {k: np.where(alive, f[k], np.nan) for k in ("forward_speed", "yaw_rate")}
+        label = f"{r['payload_mass']:g} kg, {r['forward_speed']:g} m/s"
+        for ax, key in zip(axes, ("forward_speed", "yaw_rate"), strict=False):
+            with np.errstate(invalid="ignore"):
+                (line,) = ax.plot(t, np.nanmean(series[key], axis=1), label=label)
+            cmd = r["forward_speed"] if key == "forward_speed" else r["yaw_rate"]
+            ax.axhline(cmd, ls="--", lw=0.8, c=line.get_color())
+    for ax, ylabel in zip(axes, ("payload forward speed (m/s)", "payload yaw rate (rad/s)"),
+                          strict=False):  # fmt: skip
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel(ylabel)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"{rows[0]['scenario']}: {run_dir.name}")
+    fig.tight_layout()
+    out = out or run_dir / "sweep" / f"{name}.png"
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+# The columns the notebook prints of each sweep row.
+SWEEP_SUMMARY = (
+    "payload_mass", "forward_speed", "yaw_rate", "falls", "mean_forward_speed",
+    "speed_settling_time", "speed_rms_error", "speed_std", "joint_jerk",
+)  # fmt: skip
+
+
+def sweep_names(run_dir: Path) -> list[str]:
+    """Stems of the sweep tables under ``run_dir/sweep``."""
+    return sorted(p.stem for p in (Path(run_dir) / "sweep").glob("*.json"))
+
+
+def sweep_rows(run_dir: Path, name: str) -> list[dict[str, Any]]:
+    from quadteam.sweep import read_table
+
+    return read_table(Path(run_dir) / "sweep" / name)

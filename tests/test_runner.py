@@ -17,6 +17,7 @@ import pytest
 
 from quadteam.evaluate import EvalConfig, evaluate
 from quadteam.ppo import checkpoint, runner
+from train import sweep as sweep_cli
 from train import train as train_cli
 
 ARGS = [
@@ -137,11 +138,34 @@ def test_evaluation_writes_trajectory_and_summary(evaluated):
         assert f["alive"].shape == (400, 2)
 
 
-def test_notebook_runs_on_a_tiny_run(evaluated, tmp_path):
+@pytest.fixture(scope="module")
+def swept(evaluated):
+    whole, _ = evaluated
+    rows = sweep_cli.main(
+        [str(whole), "--masses", "5", "30", "--episodes", "2", "--level", "1", "--name", "fig4"]
+    )
+    return whole, rows
+
+
+def test_sweep_writes_one_table_and_a_figure(swept):
+    whole, rows = swept
+    assert [r["payload_mass"] for r in rows] == [5.0, 30.0]
+    for suffix in (".csv", ".json", ".png"):
+        assert (whole / "sweep" / f"fig4{suffix}").stat().st_size > 0, suffix
+    header = (whole / "sweep" / "fig4.csv").read_text().splitlines()[0].split(",")
+    assert {"falls", "speed_settling_time", "speed_rms_error", "joint_jerk"} <= set(header)
+    for r in rows:
+        assert (whole / "eval" / r["trajectory"]).exists()
+        assert r["episodes"] == 2 and 0 <= r["falls"] <= 2
+    with pytest.raises(SystemExit, match="masses"):
+        sweep_cli.main([str(whole), "--masses", "-1"])
+
+
+def test_notebook_runs_on_a_tiny_run(swept, tmp_path):
     import nbformat
     from nbclient import NotebookClient
 
-    whole, _ = evaluated
+    whole, _ = swept
     path = Path(__file__).resolve().parent.parent / "notebooks" / "training_results.ipynb"
     nb = nbformat.read(path, as_version=4)
     os.environ["QUADTEAM_RUN_DIR"] = str(whole)

@@ -1,0 +1,112 @@
+"""A trained run evaluated over a grid of payload masses and commands: one table.
+
+``sweep(run_dir, SweepConfig(masses=(5, 8, 10, 30), speeds=(0.75,)))``
+evaluates the run's policy deterministically at every (mass, speed, yaw
+rate) of the grid (:func:`quadteam.evaluate.evaluate`, which also writes
+each trajectory under ``run_dir/eval``) and writes one row per cell to
+``run_dir/sweep/<name>.csv`` and ``.json``; :func:`quadteam.results.plot_sweep`
+draws the figure beside them.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import itertools
+import json
+from pathlib import Path
+
+from quadteam.evaluate import EvalConfig, evaluate
+
+COLUMNS = (
+    "scenario", "backend", "trained_backend", "payload_mass", "forward_speed", "yaw_rate",
+    "zscale", "episodes", "falls", "payload_drops", "mean_forward_speed", "mean_yaw_rate",
+    "speed_settling_time", "speed_settled", "speed_rms_error", "speed_std",
+    "yaw_rate_settling_time", "yaw_rate_settled", "yaw_rate_rms_error", "joint_jerk",
+    "knee_similarity", "trajectory",
+)  # fmt: skip
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """The grid; ``None`` in a list means the run's own value."""
+
+    masses: tuple[float, ...] = (8.0,)
+    """Payload masses (kg)."""
+    speeds: tuple[float | None, ...] = (None,)
+    """Commanded forward speeds (m/s); None: the middle of the run's range."""
+    yaw_rates: tuple[float | None, ...] = (None,)
+    """Commanded yaw rates (rad/s); None: the middle of the run's range."""
+    scenario: str | None = None
+    level: int | None = None
+    episodes: int = 16
+    seed: int = 0
+    backend: str = "auto"
+    name: str = "sweep"
+    """File stem of the table under ``run_dir/sweep/``."""
+
+    def __post_init__(self):
+        for field in ("masses", "speeds", "yaw_rates"):
+            if not getattr(self, field):
+                raise ValueError(f"{field} needs at least one value")
+        if any(m is None or not m > 0 for m in self.masses):
+            raise ValueError(f"masses={self.masses} must all be positive")
+        if not self.name or "/" in self.name:
+            raise ValueError(f"name={self.name!r} must be a plain file stem")
+
+
+def row(summary: dict) -> dict:
+    """One table row from an evaluation summary."""
+    m = summary["metrics"]
+    return {
+        "scenario": summary["scenario"],
+        "backend": summary["backend"],
+        "trained_backend": summary["trained_backend"],
+        "payload_mass": summary["payload_mass"],
+        "forward_speed": summary["command"]["forward_speed"],
+        "yaw_rate": summary["command"]["yaw_rate"],
+        "zscale": summary["zscale"],
+        "episodes": summary["episodes"],
+        "falls": summary["falls"],
+        "payload_drops": summary["events"].get("event/payload_drop", 0),
+        "mean_forward_speed": summary["mean_forward_speed"],
+        "mean_yaw_rate": summary["mean_yaw_rate"],
+        **{k: m[k] for k in COLUMNS if k in m},
+        "trajectory": summary["trajectory"],
+    }
+
+
+def sweep(run_dir: Path, sc: SweepConfig, progress=print) -> list[dict]:
+    """Evaluates every cell of the grid; writes and returns the table's rows."""
+    run_dir = Path(run_dir)
+    cells = list(itertools.product(sc.masses, sc.speeds, sc.yaw_rates))
+    rows = []
+    for i, (mass, speed, yaw) in enumerate(cells, 1):
+        ec = EvalConfig(
+            scenario=sc.scenario, payload_mass=mass, forward_speed=speed, yaw_rate=yaw,
+            level=sc.level, episodes=sc.episodes, seed=sc.seed, backend=sc.backend,
+        )  # fmt: skip
+        summary = evaluate(run_dir, ec, video=False)
+        rows.append(row(summary))
+        r = rows[-1]
+        progress(
+            f"[{i}/{len(cells)}] {mass:g} kg, {r['forward_speed']:g} m/s, "
+            f"{r['yaw_rate']:g} rad/s: speed {r['mean_forward_speed']:.3f} m/s, "
+            f"falls {r['falls']}/{r['episodes']}"
+        )
+    write_table(run_dir / "sweep" / sc.name, rows)
+    return rows
+
+
+def write_table(stem: Path, rows: list[dict]) -> None:
+    """``stem.csv`` and ``stem.json``, the same rows."""
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    with stem.with_suffix(".csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    stem.with_suffix(".json").write_text(json.dumps(rows, indent=2) + "\n")
+
+
+def read_table(stem: Path) -> list[dict]:
+    return json.loads(Path(stem).with_suffix(".json").read_text())

@@ -1,0 +1,97 @@
+"""Evaluation metrics on hand-made trajectories, expected values worked out by hand."""
+
+import numpy as np
+import pytest
+
+from quadteam import metrics
+
+DT = 0.01
+
+
+def test_settling_time_is_when_the_signal_last_leaves_the_band():
+    # Episode 0: a ramp to 1.0 reached at step 150 (1.5 s), then holding.
+    # The band is 10 % of 1.0: the last step outside it is the one at 0.899..,
+    # i.e. step 134 (134/150 = 0.893 < 0.9, 135/150 = 0.9 is inside).
+    t = np.arange(400)
+    ramp = np.minimum(t / 150, 1.0)
+    # Episode 1: settles at once but overshoots to 1.2 at step 300 (3 s): it
+    # last leaves the band there, so it settles at 3.01 s.
+    late = np.ones(400)
+    late[300] = 1.2
+    # Episode 2: still outside at the end: never settles.
+    never = np.full(400, 0.5)
+    # Episode 3: falls at step 200: no answer.
+    signal = np.stack([ramp, late, never, np.ones(400)], axis=1)
+    alive = np.ones((400, 4))
+    alive[200:, 3] = 0
+    out = metrics.settling_time(signal, 1.0, alive, DT)
+    assert out[0] == pytest.approx(1.35)
+    assert out[1] == pytest.approx(3.01)
+    assert out[2] == np.inf
+    assert np.isnan(out[3])
+
+
+def test_settling_band_has_a_floor_for_small_targets():
+    # Target -0.2 rad/s: 10 % is 0.02; with min_band 0.05 an error of 0.04 is inside.
+    signal = np.full((100, 1), -0.24)
+    signal[:10] = 0.0
+    out = metrics.settling_time(signal, -0.2, np.ones((100, 1)), DT, min_band=0.05)
+    assert out[0] == pytest.approx(0.10)
+    assert metrics.settling_time(signal, -0.2, np.ones((100, 1)), DT)[0] == np.inf
+
+
+def test_window_error_std_and_mean_use_alive_steps_of_the_window():
+    # Seconds 2-4 are steps 200..399.  Episode 0 alternates 0.9 / 1.1 there:
+    # error RMS vs 1.0 is 0.1, std 0.1, mean 1.0.  Episode 1 is constant 0.8
+    # until it falls at step 300, then garbage: RMS 0.2, std 0, mean 0.8.
+    s = np.zeros((400, 2))
+    s[200:, 0] = np.where(np.arange(200) % 2, 1.1, 0.9)
+    s[:, 1] = 0.8
+    s[300:, 1] = 99.0
+    alive = np.ones((400, 2))
+    alive[300:, 1] = 0
+    np.testing.assert_allclose(metrics.window_rms_error(s, 1.0, alive, DT), [0.1, 0.2], atol=1e-9)
+    np.testing.assert_allclose(metrics.window_std(s, alive, DT), [0.1, 0.0], atol=1e-9)
+    np.testing.assert_allclose(metrics.window_mean(s, alive, DT), [1.0, 0.8], atol=1e-9)
+    dead = np.zeros((400, 2))
+    assert np.isnan(metrics.window_mean(s, dead, DT)).all()
+    with pytest.raises(ValueError, match="window"):
+        metrics.window_std(s, alive, DT, window=(3.0, 2.0))
+
+
+def test_mean_squared_jerk_of_a_cubic_and_a_line():
+    # q = c t^3 has constant jerk 6c; a straight line has none.  c = 2 rad/s^3.
+    t = np.arange(50) * DT
+    q = np.zeros((50, 1, 2, 3))
+    q[:, 0, 0, :] = (2.0 * t**3)[:, None]
+    q[:, 0, 1, :] = (0.5 * t)[:, None]
+    out = metrics.mean_squared_jerk(q, np.ones((50, 1)), DT)
+    np.testing.assert_allclose(out[0], [144.0, 0.0], rtol=1e-6, atol=1e-6)
+
+
+def test_jerk_ignores_the_steps_after_an_episode_ends():
+    t = np.arange(50) * DT
+    q = np.zeros((50, 1, 1, 1))
+    q[:, 0, 0, 0] = 0.5 * t
+    q[30:] = 5.0  # the reset after a fall: a jump that is not the policy's
+    alive = np.ones((50, 1))
+    alive[30:] = 0
+    assert metrics.mean_squared_jerk(q, alive, DT)[0, 0] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_knee_similarity_is_one_in_lockstep_and_negative_in_antiphase():
+    t = np.arange(200) * DT
+    wave = np.sin(2 * np.pi * t)
+    lockstep = np.stack([wave] * 4, axis=1)  # [T, A]
+    anti = np.stack([wave, -wave, wave, -wave], axis=1)
+    knees = np.stack([lockstep, anti], axis=1)  # [T, N=2, A=4]
+    out = metrics.knee_similarity(knees, np.ones((200, 2)))
+    # Antiphase pairs: (0,1) (0,3) (1,2) (2,3) at -1, (0,2) (1,3) at +1: mean -1/3.
+    np.testing.assert_allclose(out, [1.0, -1.0 / 3.0], atol=1e-9)
+
+
+def test_events_per_episode():
+    assert metrics.episode_events({"event/fall": 3.0, "event/payload_drop": 1.0}, 4) == {
+        "fall": 0.75,
+        "payload_drop": 0.25,
+    }

@@ -1,0 +1,50 @@
+"""Evaluate a run over a grid: ``python -m train.sweep RUN_DIR --masses 5 8 10 30``.
+
+Writes ``RUN_DIR/sweep/<name>.csv`` and ``.json`` (one row per payload mass x
+commanded speed x yaw rate: falls, speed and yaw-rate settling times, RMS
+tracking error, oscillation, joint jerk, knee similarity) and
+``<name>.png`` (the payload's forward speed or yaw rate over time, one line
+per cell, as the paper's Figs. 4-7 draw it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from quadteam import physics, results
+from quadteam.sweep import SweepConfig, sweep
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--masses", type=float, nargs="+", default=[8.0])
+    p.add_argument("--speeds", type=float, nargs="+", default=None)
+    p.add_argument("--yaw-rates", type=float, nargs="+", default=None)
+    p.add_argument("--scenario", default=None)
+    p.add_argument("--level", type=int, default=None, help="terrain level (zScale / 0.05)")
+    p.add_argument("--episodes", type=int, default=16)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--backend", choices=physics.BACKENDS, default="auto")
+    p.add_argument("--name", default="sweep", help="file stem under RUN_DIR/sweep/")
+    args = p.parse_args(argv)
+    try:
+        sc = SweepConfig(
+            masses=tuple(args.masses),
+            speeds=tuple(args.speeds) if args.speeds else (None,),
+            yaw_rates=tuple(args.yaw_rates) if args.yaw_rates else (None,),
+            scenario=args.scenario, level=args.level, episodes=args.episodes, seed=args.seed,
+            backend=args.backend, name=args.name,
+        )  # fmt: skip
+        rows = sweep(args.run_dir, sc)
+    except (ValueError, FileNotFoundError) as e:
+        raise SystemExit(f"error: {e}") from None
+    figure = results.plot_sweep(args.run_dir, args.name)
+    print(f"wrote {args.run_dir / 'sweep' / args.name}.csv, .json and {figure}")
+    return rows
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -12,6 +12,7 @@ export PYTHONUNBUFFERED := 1
 CONFIG ?= cpu
 BATCH  ?= 64
 STEPS  ?= 50
+BACKENDS ?= mujoco mjx
 BENCH_ARGS ?=
 
 .PHONY: setup test lint format train bench clean
@@ -39,7 +40,7 @@ train: setup
 	$(PY) -m train.train --config $(CONFIG)
 
 bench: setup
-	$(PY) -m quadteam.benchmark --batch $(BATCH) --steps $(STEPS) $(BENCH_ARGS) --out bench/results/bench.local.json
+	$(PY) -m quadteam.benchmark --backend $(BACKENDS) --batch $(BATCH) --steps $(STEPS) $(BENCH_ARGS) --out bench/results/bench.local.json
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -52,8 +52,13 @@ class NetworkConfig:
 
     hidden: tuple[int, ...] = (128, 256, 256)
     """Hidden units per layer (Table I: [128, 256, 256])."""
-    init_std: float = 1.0
-    """Initial standard deviation of the Gaussian policy."""
+    init_std: float = 0.5
+    """Initial standard deviation of the Gaussian policy (the paper gives none).
+    0.5, with the 0.5 rad action scale a 0.25 rad joint-target noise, as in
+    legged_gym's ANYmal (0.25 scale x std 1).  At 1.0 the team's entropy kept
+    rising and its per-step reward fell below standing still's for the first
+    0.7 M env steps on ``straight``; at 0.5 (and no entropy bonus) it beat
+    standing still after 2.4 M steps (RESULTS.md, learning runs)."""
 
     def __post_init__(self):
         if not self.hidden or min(self.hidden) < 1:

@@ -86,8 +86,11 @@ class TrainConfig:
     """PPO clip parameter (Table I)."""
     vf_coefficient: float = 0.5
     """Weight of the value loss."""
-    entropy_cost: float = 0.005
-    """Weight of the entropy bonus."""
+    entropy_cost: float = 0.0
+    """Weight of the entropy bonus (the paper gives none).  0: with brax's
+    0.005 the policy's std only grew on ``straight`` (entropy 8.7 -> 9.5 in
+    0.5 M env steps) while falls rose; without it the std falls once the
+    team learns to walk (RESULTS.md, learning runs)."""
     max_grad_norm: float = 1.0
     """Gradient clipping, per parameter tree."""
     reward_scaling: float = 1.0

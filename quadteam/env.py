@@ -1,4 +1,4 @@
-"""TeamEnv: four robots and a payload as one MJX environment, Brax-style.
+"""TeamEnv: four robots and a payload as one environment, Brax-style, on either physics.
 
 ``reset(key) -> State`` and ``step(state, action) -> State`` for one
 environment; ``jax.vmap`` them for a batch (every environment keeps its own
@@ -6,23 +6,24 @@ terrain level, command and key in ``state.info``).  ``action`` is
 ``[num_agents, 12]``; ``state.obs`` is ``[num_agents, 196]``; ``state.reward``
 is the team's one shared scalar.
 
-Each control step (100 Hz) sets the position actuators' targets, runs four
-MJX physics steps, then computes the tracking targets (Eq. 2, Appendix A,
-Eq. 3), the Table III reward terms and the observation.  An episode ends on
-a fall, a dropped or tipped payload, a non-finite simulation state (recorded
-as ``event/nan``) or after ``episode_length`` steps (truncation); the
+Each control step (100 Hz) sets the position actuators' targets, lets the
+physics backend (:mod:`quadteam.physics`: MJX or MuJoCo C) run four physics
+steps, then computes the tracking targets (Eq. 2, Appendix A, Eq. 3), the
+Table III reward terms and the observation.  An episode ends on a fall, a
+dropped or tipped payload, a non-finite simulation state (recorded as
+``event/nan``) or after ``episode_length`` steps (truncation); the
 environment then resets itself, keeping its terrain level, and the returned
 state carries the new episode's first observation with the ending step's
 reward and ``done = 1`` (Brax's auto-reset convention).  Of a just-reset
-state's ``mjx.Data`` the fields the next ``mjx.step`` reads (positions,
-velocities, controls, warm start, time) are the new episode's; derived ones
-(``xpos``, contacts, ...) still describe the ended episode's last step until
-that next step recomputes them.
+state's physics data the fields the next step reads (positions, velocities,
+controls, warm start, time) are the new episode's; derived ones (sensors,
+contacts, ...) still describe the ended episode's last step until that next
+step recomputes them.
 
-Only this module knows MJX's data layout; everything it computes goes
-through the pure functions of :mod:`quadteam.targets`,
-:mod:`quadteam.rewards`, :mod:`quadteam.observations` and
-:mod:`quadteam.terrain`.
+The physics is read only through :func:`quadteam.readings.read`; everything
+computed from it goes through the pure functions of
+:mod:`quadteam.targets`, :mod:`quadteam.rewards`,
+:mod:`quadteam.observations` and :mod:`quadteam.terrain`.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from quadteam import observations, physics, rewards, scene, spatial, targets, terrain
+from quadteam import observations, physics, readings, rewards, scene, spatial, targets, terrain
 from quadteam.config import ScenarioConfig, load_scenario
 
 
@@ -50,27 +51,6 @@ class State:
     done: jax.Array  # [] 1.0 when the step ended the episode
     metrics: dict[str, jax.Array]
     info: dict[str, Any]
-
-
-@struct.dataclass
-class Kinematics:
-    """What the targets, rewards and observations read, for one environment."""
-
-    agent_pos: jax.Array  # [A, 3] trunk position
-    agent_rot: jax.Array  # [A, 3, 3] trunk orientation
-    agent_euler: jax.Array  # [A, 3] roll pitch yaw
-    agent_tilt: jax.Array  # [A]
-    agent_vel: jax.Array  # [A, 3] world linear velocity
-    agent_angvel: jax.Array  # [A, 3] trunk-frame angular velocity
-    joint_pos: jax.Array  # [A, 12]
-    joint_vel: jax.Array  # [A, 12]
-    agent_terrain: jax.Array  # [A] terrain height under each trunk
-    payload_pos: jax.Array  # [3]
-    payload_quat: jax.Array  # [4]
-    payload_euler: jax.Array  # [3]
-    payload_vel: jax.Array  # [3] world
-    payload_angvel: jax.Array  # [3] world
-    payload_terrain: jax.Array  # [] terrain height under the payload centre
 
 
 class TeamEnv:
@@ -179,9 +159,7 @@ class TeamEnv:
     def _fresh(self, rng: jax.Array, level: jax.Array) -> tuple[mjx.Data, dict, jax.Array]:
         """Data, info and first observation of a new episode on ``level``."""
         data, info = self._new_episode(rng, level)
-        kin = self._kinematics(data, self.heights_at(info["level"], info["variant"]))
-        obs = self._observation(kin, info, jp.zeros((self.num_agents, scene.NUM_FEET)))
-        return data, info, obs
+        return data, info, self._observation(self._read(data, info, fresh=True), info)
 
     def _new_episode(self, rng: jax.Array, level: jax.Array) -> tuple[mjx.Data, dict]:
         cfg = self.config
@@ -235,9 +213,7 @@ class TeamEnv:
         data = self.physics.step(data, info["level"], info["variant"])
         finite = jp.all(jp.isfinite(data.qpos)) & jp.all(jp.isfinite(data.qvel))
 
-        heights = self.heights_at(info["level"], info["variant"])
-        kin = self._kinematics(data, heights)
-        contact = self._foot_contact(data, heights)
+        kin = self._read(data, info)
 
         cmd_rate = info["command"][2]
         heading = info["heading"] + cmd_rate * self.dt
@@ -252,7 +228,7 @@ class TeamEnv:
         }
 
         tgt = self._targets(kin, info)
-        terms = self._reward_terms(data, kin, info, contact, heights, tgt)
+        terms = self._reward_terms(kin, info, tgt)
         reward = rewards.combine(terms, cfg.weights)
         events = self._events(kin)
         events["nan"] = 1.0 - finite.astype(jp.float32)
@@ -262,7 +238,7 @@ class TeamEnv:
         events["truncation"] = truncated
         info["truncation"] = truncated
 
-        obs = self._observation(kin, info, contact, tgt)
+        obs = self._observation(kin, info, tgt)
         weights = cfg.weights.as_dict()
         metrics = {f"reward/{n}": weights[n] * terms[n] for n in rewards.TERM_NAMES}
         metrics.update({f"event/{n}": v for n, v in events.items()})
@@ -370,47 +346,12 @@ class TeamEnv:
 
     # --- what the step reads ------------------------------------------------
 
-    def _kinematics(self, data, heights: jax.Array) -> Kinematics:
-        idx = self.index
-        qpos, qvel = data.qpos, data.qvel
-        root = qpos[idx.root_qpos]  # [A, 7]
-        agent_quat = root[:, 3:]
-        rot = spatial.quat_to_mat(agent_quat)
-        payload = qpos[idx.payload_qpos]
-        payload_rot = spatial.quat_to_mat(payload[3:])
-        payload_qvel = qvel[idx.payload_qvel]
-        root_vel = qvel[idx.root_qvel]  # [A, 6]: world linear, local angular
-        return Kinematics(
-            agent_pos=root[:, :3],
-            agent_rot=rot,
-            agent_euler=spatial.quat_to_euler(agent_quat),
-            agent_tilt=spatial.tilt(agent_quat),
-            agent_vel=root_vel[:, :3],
-            agent_angvel=root_vel[:, 3:],
-            joint_pos=qpos[idx.joint_qpos],
-            joint_vel=qvel[idx.joint_qvel],
-            agent_terrain=self.terrain_height(heights, root[:, :2]),
-            payload_pos=payload[:3],
-            payload_quat=payload[3:],
-            payload_euler=spatial.quat_to_euler(payload[3:]),
-            payload_vel=payload_qvel[:3],
-            payload_angvel=spatial.to_world(payload_rot, payload_qvel[3:]),
-            payload_terrain=self.terrain_height(heights, payload[:2]),
-        )
+    def _read(self, data, info: dict, fresh: bool = False) -> readings.Readings:
+        """The physics state as the targets, rewards and observations see it."""
+        heights = self.heights_at(info["level"], info["variant"])
+        return readings.read(self.index, data, heights, self.terrain_height, fresh)
 
-    def _foot_contact(self, data, heights: jax.Array) -> jax.Array:
-        """``[A, 4]``: 1 where a foot touches the terrain.
-
-        Read from geometry, not from MJX's contact list: a foot is in contact
-        when its sphere comes within ``FOOT_CONTACT_MARGIN`` of the terrain
-        surface beneath it.  This is the same under MJX and MuJoCo C, whose
-        contact lists differ in layout.
-        """
-        foot = data.sensordata[self.index.foot_pos_sensor]  # [A, 4, 3]
-        gap = foot[..., 2] - self.terrain_height(heights, foot[..., :2]) - scene.FOOT_RADIUS
-        return (gap < FOOT_CONTACT_MARGIN).astype(jp.float32)
-
-    def _targets(self, kin: Kinematics, info: dict) -> dict[str, jax.Array]:
+    def _targets(self, kin: readings.Readings, info: dict) -> dict[str, jax.Array]:
         t = self.config.targets
         payload_xy, payload_yaw = kin.payload_pos[:2], kin.payload_euler[2]
         command = info["command"]
@@ -431,10 +372,7 @@ class TeamEnv:
             ),
         }
 
-    def _reward_terms(self, data, kin: Kinematics, info, contact, heights, tgt):
-        idx = self.index
-        foot_pos = data.sensordata[idx.foot_pos_sensor]  # [A, 4, 3]
-        foot_vel = data.sensordata[idx.foot_vel_sensor]  # [A, 4, 3]
+    def _reward_terms(self, kin: readings.Readings, info: dict, tgt: dict):
         return rewards.reward_terms(
             vertex_target=tgt["vertex"],
             agent_xy=kin.agent_pos[:, :2],
@@ -447,16 +385,16 @@ class TeamEnv:
             yaw_error_history=info["yaw_error_history"],
             height_target=tgt["height"],
             agent_height=kin.agent_pos[:, 2],
-            joint_torque=data.sensordata[idx.actuator_force_sensor],
-            foot_height=foot_pos[..., 2],
-            foot_terrain_height=self.terrain_height(heights, foot_pos[..., :2]),
-            foot_velocity=foot_vel,
-            foot_contact=contact,
+            joint_torque=kin.joint_torque,
+            foot_height=kin.foot_pos[..., 2],
+            foot_terrain_height=kin.foot_terrain,
+            foot_velocity=kin.foot_vel,
+            foot_contact=kin.foot_contact,
             agent_pitch=kin.agent_euler[:, 1],
             sharpness=self.config.sharpness,
         )
 
-    def _events(self, kin: Kinematics) -> dict[str, jax.Array]:
+    def _events(self, kin: readings.Readings) -> dict[str, jax.Array]:
         """Early-termination events, each 0.0 or 1.0."""
         term = self.config.termination
         rest = self.config.scene.payload_rest_height
@@ -473,7 +411,7 @@ class TeamEnv:
         }
 
     def _observation(
-        self, kin: Kinematics, info: dict, contact: jax.Array, tgt: dict | None = None
+        self, kin: readings.Readings, info: dict, tgt: dict | None = None
     ) -> jax.Array:
         tgt = self._targets(kin, info) if tgt is None else tgt
         payload_xy, payload_yaw = kin.payload_pos[:2], kin.payload_euler[2]
@@ -488,7 +426,7 @@ class TeamEnv:
             qd=kin.joint_vel,
             v=spatial.to_local(kin.agent_rot, kin.agent_vel),
             omega=kin.agent_angvel,
-            contact=contact,
+            contact=kin.foot_contact,
             p_R=(agent_xy - payload_xy) @ to_payload.T,
             h_tgt=tgt["height"] - kin.agent_terrain,
             v_tgt=jp.einsum("aij,aj->ai", agent_heading, tgt["velocity"]),
@@ -504,10 +442,6 @@ class TeamEnv:
         )
         return observations.assemble(blocks, payload)
 
-
-# A foot closer than this to the terrain (m) counts as touching it: loaded
-# feet sink about 1 mm into the contact, swinging feet clear it by centimetres.
-FOOT_CONTACT_MARGIN = 0.005
 
 _EVENTS = ("fall", "payload_drop", "payload_tilt", "nan", "truncation")
 _PROGRESS = (

@@ -1,8 +1,9 @@
 """Deterministic evaluation of a trained run: trajectories, a summary and a video.
 
-The policy acts with its Gaussian's mean.  Every episode runs the full
-episode length; once an episode ends (a fall, a dropped payload) its later
-steps are masked out.  Written to ``<run_dir>/eval/<tag>.npz`` (payload
+The policy acts with its Gaussian's mean (``deterministic=False``: samples
+its noise, as in training).  Every episode runs the full episode length;
+once an episode ends (a fall, a dropped payload) its later steps are masked
+out.  Written to ``<run_dir>/eval/<tag>.npz`` (payload
 forward speed and yaw rate ``[T, N]``, each agent's joint angles
 ``[T, N, A, 12]``, ``alive [T, N]``), ``<tag>.json`` (the summary) and
 ``<tag>.mp4`` or ``.gif`` (episode 0, when an OpenGL backend exists).
@@ -47,6 +48,9 @@ class EvalConfig:
     seed: int = 0
     window: tuple[float, float] = (2.0, 4.0)
     """Seconds over which the mean forward speed is taken."""
+    deterministic: bool = True
+    """Act with the Gaussian's mean (the paper's figures); False samples the
+    policy's noise as in training."""
     backend: str = "auto"
     """Physics to evaluate under, whichever trained the policy (sim-to-sim):
     ``mjx``, ``mujoco`` or ``auto`` (see :mod:`quadteam.physics`)."""
@@ -92,7 +96,7 @@ def evaluate(run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True) -
     params, stats = runner.load_policy(run_dir, nets.init(jax.random.PRNGKey(0)))
     stats = jax.tree.map(jp.asarray, stats)
     prep = preprocessor(stats, train_cfg.normalize_observations)
-    policy = make_policy(nets, params, prep, deterministic=True)
+    policy = make_policy(nets, params, prep, deterministic=ec.deterministic)
     traj = _rollout(env, policy, ec)
 
     dt = env.dt
@@ -108,6 +112,7 @@ def evaluate(run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True) -
         "backend": env.backend,
         "trained_backend": trained.backend,
         "seed": ec.seed,
+        "deterministic": ec.deterministic,
         "payload_mass": env.config.scene.payload_mass,
         "command": {
             "forward_speed": env.config.command.forward_speed[0],
@@ -180,7 +185,8 @@ def _tag(s: dict) -> str:
     c = s["command"]
     return (
         f"{s['scenario']}_m{s['payload_mass']:g}_v{c['forward_speed']:g}"
-        f"_w{c['yaw_rate']:g}_z{s['zscale']:g}_{s['backend']}_n{s['episodes']}_s{s['seed']}"
+        f"_w{c['yaw_rate']:g}_z{s['zscale']:g}_{s['backend']}"
+        f"{'' if s['deterministic'] else '_stochastic'}_n{s['episodes']}_s{s['seed']}"
     )
 
 

@@ -161,6 +161,15 @@ def test_sweep_writes_one_table_and_a_figure(swept):
         sweep_cli.main([str(whole), "--masses", "-1"])
 
 
+def test_stochastic_evaluation_is_kept_apart(evaluated):
+    whole, first = evaluated
+    ec = EvalConfig(episodes=2, level=2, backend=first["backend"], deterministic=False)
+    summary = evaluate(whole, ec, video=False)
+    assert summary["deterministic"] is False and first["deterministic"] is True
+    assert "stochastic" in summary["trajectory"] and summary["trajectory"] != first["trajectory"]
+    assert (whole / "eval" / first["trajectory"]).exists()  # not overwritten
+
+
 def test_notebook_runs_on_a_tiny_run(swept, tmp_path):
     import nbformat
     from nbclient import NotebookClient

@@ -1,6 +1,7 @@
 """Evaluate a run: ``python -m train.evaluate RUN_DIR [--scenario curve] [--payload-mass 20]``.
 
-Rolls out the run's final policy deterministically and writes the
+Rolls out the run's final policy deterministically (``--stochastic``: with
+its noise) and writes the
 trajectory, a summary and a video under ``RUN_DIR/eval/``.
 """
 
@@ -27,6 +28,10 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-video", action="store_true")
     p.add_argument(
+        "--stochastic", action="store_true",
+        help="sample the policy's noise as in training (default: act with its mean)",
+    )  # fmt: skip
+    p.add_argument(
         "--backend", choices=physics.BACKENDS, default="auto",
         help="physics to evaluate under, whichever trained the policy (default auto)",
     )  # fmt: skip
@@ -35,7 +40,7 @@ def main(argv: list[str] | None = None) -> dict:
         ec = EvalConfig(
             scenario=args.scenario, payload_mass=args.payload_mass, forward_speed=args.speed,
             yaw_rate=args.yaw_rate, level=args.level, episodes=args.episodes, seed=args.seed,
-            backend=args.backend,
+            backend=args.backend, deterministic=not args.stochastic,
         )  # fmt: skip
         summary = evaluate(args.run_dir, ec, video=not args.no_video)
     except (ValueError, FileNotFoundError) as e:

@@ -19,7 +19,8 @@ from pathlib import Path
 from quadteam.evaluate import EvalConfig, evaluate
 
 COLUMNS = (
-    "scenario", "backend", "trained_backend", "payload_mass", "forward_speed", "yaw_rate",
+    "scenario", "backend", "trained_backend", "deterministic", "payload_mass", "forward_speed",
+    "yaw_rate",
     "zscale", "episodes", "falls", "payload_drops", "mean_forward_speed", "mean_yaw_rate",
     "speed_settling_time", "speed_settled", "speed_rms_error", "speed_std",
     "yaw_rate_settling_time", "yaw_rate_settled", "yaw_rate_rms_error", "joint_jerk",
@@ -42,6 +43,8 @@ class SweepConfig:
     episodes: int = 16
     seed: int = 0
     backend: str = "auto"
+    deterministic: bool = True
+    """Act with the policy's mean (False: sample its noise)."""
     name: str = "sweep"
     """File stem of the table under ``run_dir/sweep/``."""
 
@@ -62,6 +65,7 @@ def row(summary: dict) -> dict:
         "scenario": summary["scenario"],
         "backend": summary["backend"],
         "trained_backend": summary["trained_backend"],
+        "deterministic": summary["deterministic"],
         "payload_mass": summary["payload_mass"],
         "forward_speed": summary["command"]["forward_speed"],
         "yaw_rate": summary["command"]["yaw_rate"],
@@ -85,6 +89,7 @@ def sweep(run_dir: Path, sc: SweepConfig, progress=print) -> list[dict]:
         ec = EvalConfig(
             scenario=sc.scenario, payload_mass=mass, forward_speed=speed, yaw_rate=yaw,
             level=sc.level, episodes=sc.episodes, seed=sc.seed, backend=sc.backend,
+            deterministic=sc.deterministic,
         )  # fmt: skip
         summary = evaluate(run_dir, ec, video=False)
         rows.append(row(summary))

@@ -29,6 +29,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--backend", choices=physics.BACKENDS, default="auto")
     p.add_argument("--name", default="sweep", help="file stem under RUN_DIR/sweep/")
+    p.add_argument("--stochastic", action="store_true", help="sample the policy's noise")
     args = p.parse_args(argv)
     try:
         sc = SweepConfig(
@@ -36,7 +37,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             speeds=tuple(args.speeds) if args.speeds else (None,),
             yaw_rates=tuple(args.yaw_rates) if args.yaw_rates else (None,),
             scenario=args.scenario, level=args.level, episodes=args.episodes, seed=args.seed,
-            backend=args.backend, name=args.name,
+            backend=args.backend, name=args.name, deterministic=not args.stochastic,
         )  # fmt: skip
         rows = sweep(args.run_dir, sc)
     except (ValueError, FileNotFoundError) as e:

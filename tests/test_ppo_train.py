@@ -130,11 +130,21 @@ def test_adaptive_learning_rate_follows_the_kl(desired_kl, moves):
     state, metrics = trainer.iteration(state)
     lr = float(state.opt_state.hyperparams["learning_rate"])
     steps = cfg.num_epochs * cfg.num_minibatches
-    # The first minibatch acts with the behaviour policy itself (KL 0, which
-    # is under any target); every later one sees the policy it has moved.
-    expected = SMALL.learning_rate * (1.5 ** (1 - (steps - 1)) if moves == "down" else 1.5**steps)
+    # The first minibatch acts with the behaviour policy itself: its KL is 0,
+    # which the rule's kl > 0 guard (rsl_rl's) leaves alone; every later one
+    # sees the policy it has moved.
+    expected = SMALL.learning_rate * 1.5 ** ((steps - 1) * (-1 if moves == "down" else 1))
     np.testing.assert_allclose(lr, np.clip(expected, 1e-5, 1e-2), rtol=1e-5)
     assert np.isfinite(float(metrics["optimizer/learning_rate"]))
+
+
+def test_adaptive_rule_ignores_a_zero_kl():
+    from quadteam.ppo.train import adapt_learning_rate
+
+    lr = jp.float32(1e-3)
+    assert float(adapt_learning_rate(lr, jp.float32(0.0), 0.01)) == pytest.approx(1e-3)
+    assert float(adapt_learning_rate(lr, jp.float32(1e-4), 0.01)) == pytest.approx(1.5e-3)
+    assert float(adapt_learning_rate(lr, jp.float32(0.1), 0.01)) == pytest.approx(1e-3 / 1.5)
 
 
 def test_fixed_learning_rate_stays():

@@ -50,7 +50,9 @@ LR_BOUNDS = (1e-5, 1e-2)
 def adapt_learning_rate(lr: jax.Array, approx_kl: jax.Array, desired_kl: float) -> jax.Array:
     """rsl_rl's adaptive rule: one minibatch's step of the learning rate."""
     lr = jp.where(approx_kl > 2.0 * desired_kl, lr / 1.5, lr)
-    lr = jp.where(approx_kl < 0.5 * desired_kl, lr * 1.5, lr)
+    # rsl_rl's guard: a KL of exactly 0 (a step that changed nothing, or a
+    # degenerate minibatch) is no evidence that the rate is too small.
+    lr = jp.where((approx_kl < 0.5 * desired_kl) & (approx_kl > 0.0), lr * 1.5, lr)
     return jp.clip(lr, *LR_BOUNDS)
 
 

@@ -210,7 +210,7 @@ class MujocoPhysics:
         self.timing["seconds"] += time.perf_counter() - t0
         dtype = np.asarray(qpos).dtype
         return tuple(
-            out[k].reshape(*lead, *out[k].shape[1:]).astype(dtype)
+            out[k].reshape(lead + out[k].shape[1:]).astype(dtype)
             for k in ("qpos", "qvel", "act", "qacc_warmstart", "time", "sensordata")
         )
 

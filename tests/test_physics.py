@@ -113,6 +113,17 @@ def test_a_wrong_action_shape_is_named(rough_c):
         rough_c.env.step(state, jp.zeros((4, 1)))
 
 
+def test_unbatched_and_batched_steps_agree(rough_c):
+    """Without vmap the callback gets no batch axis; the physics is the same."""
+    keys = jax.random.split(jax.random.PRNGKey(4), 2)
+    batch = rough_c.reset(keys, jp.arange(2))
+    action = jp.asarray(np.broadcast_to(_gait(0), (2, 4, 12)), jp.float32)
+    stepped = rough_c.step(batch, action)
+    one = rough_c.step_one(jax.tree.map(lambda x: x[1], batch), action[1])
+    np.testing.assert_allclose(one.data.qpos, stepped.data.qpos[1], atol=1e-6)
+    np.testing.assert_allclose(one.obs, stepped.obs[1], atol=1e-5)
+
+
 def test_mujoco_c_instability_is_a_nan_event(rough_c):
     """MuJoCo C resets unstable data itself (a bad-qacc warning), which would
     look like a teleport: the backend reports it as non-finite instead."""

@@ -28,6 +28,7 @@ import numpy as np
 
 from quadteam import physics
 from quadteam.env import TeamEnv, make_env
+from quadteam.fileio import atomic_write_text
 
 
 def _physics_clock(env: TeamEnv) -> dict:
@@ -358,7 +359,7 @@ def main(argv: list[str] | None = None) -> dict:
         result["peak_memory_bytes"] = peak_memory_bytes()
         if args.out:
             args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(json.dumps(result, indent=2) + "\n")
+            atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
 
     if args.mujoco_c:  # first: seconds of CPU, and no compile to wait for
         env = next(iter(envs.values()))

@@ -24,6 +24,7 @@ import numpy as np
 from quadteam import metrics, physics
 from quadteam.config import load_scenario
 from quadteam.env import TeamEnv
+from quadteam.fileio import atomic_savez_compressed, atomic_write_text
 from quadteam.ppo import runner
 from quadteam.ppo.normalizer import preprocessor
 from quadteam.ppo.rollout import make_policy
@@ -131,14 +132,15 @@ def evaluate(run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True) -
     out_dir.mkdir(exist_ok=True)
     tag = _tag(summary)
     summary["trajectory"] = f"{tag}.npz"
-    np.savez_compressed(
+    # Atomic: a killed evaluation leaves an earlier file with this tag whole.
+    atomic_savez_compressed(
         out_dir / f"{tag}.npz",
         **{k: v for k, v in traj.items() if k not in ("events", "qpos0")},
         dt=dt,
     )
     if video:
         summary["video"] = render_video(env, traj["qpos0"], out_dir / tag)
-    (out_dir / f"{tag}.json").write_text(json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(out_dir / f"{tag}.json", json.dumps(summary, indent=2) + "\n")
     return summary
 
 

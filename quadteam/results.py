@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from quadteam.fileio import atomic_path
 from quadteam.ppo.runner import CONFIG_FILE, METRICS_FILE
 
 
@@ -144,7 +145,8 @@ def plot_sweep(run_dir: Path, name: str = "sweep", out: Path | None = None) -> P
     fig.suptitle(f"{rows[0]['scenario']}: {run_dir.name}")
     fig.tight_layout()
     out = out or run_dir / "sweep" / f"{name}.png"
-    fig.savefig(out, dpi=110)
+    with atomic_path(out) as tmp:  # the figure sits beside the tables: as whole as they are
+        fig.savefig(tmp, dpi=110, format=Path(out).suffix[1:] or "png")
     plt.close(fig)
     return out
 

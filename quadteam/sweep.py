@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import itertools
 import json
 from pathlib import Path
 
 from quadteam.evaluate import EvalConfig, evaluate
+from quadteam.fileio import atomic_write_text
 
 COLUMNS = (
     "scenario", "backend", "trained_backend", "deterministic", "payload_mass", "forward_speed",
@@ -104,13 +106,14 @@ def sweep(run_dir: Path, sc: SweepConfig, progress=print) -> list[dict]:
 
 
 def write_table(stem: Path, rows: list[dict]) -> None:
-    """``stem.csv`` and ``stem.json``, the same rows."""
+    """``stem.csv`` and ``stem.json``, the same rows, each written atomically."""
     stem.parent.mkdir(parents=True, exist_ok=True)
-    with stem.with_suffix(".csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
-    stem.with_suffix(".json").write_text(json.dumps(rows, indent=2) + "\n")
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=COLUMNS, extrasaction="ignore")
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(stem.with_suffix(".csv"), buf.getvalue())
+    atomic_write_text(stem.with_suffix(".json"), json.dumps(rows, indent=2) + "\n")
 
 
 def read_table(stem: Path) -> list[dict]:

@@ -24,6 +24,7 @@ from tqdm.auto import tqdm
 
 from quadteam.config import ScenarioConfig, from_dict
 from quadteam.env import TeamEnv
+from quadteam.fileio import atomic_savez_compressed, atomic_write_text
 from quadteam.ppo import checkpoint
 from quadteam.ppo.train import TrainConfig, TrainState, make_train
 
@@ -38,7 +39,7 @@ class TrainingDiverged(RuntimeError):
 
 def save_config(run_dir: Path, scenario: ScenarioConfig, cfg: TrainConfig) -> None:
     tree = {"scenario": dataclasses.asdict(scenario), "train": dataclasses.asdict(cfg)}
-    (run_dir / CONFIG_FILE).write_text(json.dumps(tree, indent=2) + "\n")
+    atomic_write_text(run_dir / CONFIG_FILE, json.dumps(tree, indent=2) + "\n")
 
 
 def load_config(run_dir: Path) -> tuple[ScenarioConfig, TrainConfig]:
@@ -194,7 +195,8 @@ def export_policy(run_dir: Path, state: TrainState) -> Path:
     flat["normalizer/var"] = np.asarray(state.normalizer.var)
     flat["normalizer/count"] = np.asarray(state.normalizer.count)
     out = Path(run_dir) / POLICY_FILE
-    np.savez_compressed(out, **flat)
+    # Atomic: a run killed while exporting keeps its previous policy.npz loadable.
+    atomic_savez_compressed(out, **flat)
     return out
 
 

@@ -185,6 +185,53 @@ def _set_path(tree: dict, path: str, value: Any) -> None:
     tree[leaf] = value
 
 
+_TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
+
+
+def parse_bool(text: str) -> bool:
+    """'1'/'true'/'yes'/'on' -> True, '0'/'false'/'no'/'off' -> False (any case).
+
+    Anything else is a ValueError: a typo such as ``--flag flase`` must not
+    silently mean False.
+    """
+    low = str(text).strip().lower()
+    if low in _TRUE or low in _FALSE:
+        return low in _TRUE
+    raise ValueError(f"{text!r} is not a boolean; use one of {'/'.join(_TRUE + _FALSE)}")
+
+
+def _fits(typ, value) -> bool:
+    """Whether ``value`` is of the annotation ``typ`` (other annotations: not checked)."""
+    if typ is bool:
+        return isinstance(value, bool)
+    if typ is int:  # bool is an int to Python, never to a config
+        return isinstance(value, int) and not isinstance(value, bool)
+    if typ is float:
+        return (
+            isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+        )
+    if typ is str:
+        return isinstance(value, str)
+    if typing.get_origin(typ) is tuple:
+        if not isinstance(value, list | tuple):
+            return False
+        args = typing.get_args(typ)
+        kinds = [args[0]] * len(value) if Ellipsis in args else list(args)
+        return len(kinds) == len(value) and all(map(_fits, kinds, value))
+    return True
+
+
+def _check_type(name: str, typ, value) -> None:
+    """A ValueError naming the field whose value is not of its annotated type.
+
+    Without it ``episode_length=1.5`` or ``payload_mass=true`` would reach the
+    physics and fail far away (or not at all) instead of here.
+    """
+    if not _fits(typ, value):
+        kinds = {int: "an integer", float: "a finite number", bool: "true or false", str: "text"}
+        raise ValueError(f"{name}={value!r} must be {kinds.get(typ, typ)}")
+
+
 def from_dict(cls, tree: dict, prefix: str = ""):
     """Builds dataclass ``cls`` from a nested dict (as ``dataclasses.asdict`` writes it)."""
     hints = typing.get_type_hints(cls)
@@ -197,7 +244,9 @@ def from_dict(cls, tree: dict, prefix: str = ""):
         typ = hints[key]
         if dataclasses.is_dataclass(typ):
             kwargs[key] = from_dict(typ, value, f"{prefix}{key}.")
-        elif typing.get_origin(typ) is tuple:
+            continue
+        _check_type(f"{prefix}{key}", typ, value)
+        if typing.get_origin(typ) is tuple:
             kind = int if typing.get_args(typ)[0] is int else float
             kwargs[key] = tuple(kind(v) for v in value)
         else:

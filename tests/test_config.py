@@ -41,3 +41,26 @@ def test_bad_configuration_fails_at_construction_naming_the_field(overrides, mes
 def test_unknown_scenario_is_named():
     with pytest.raises(ValueError, match="scenario='hover' is unknown"):
         quadteam.make_env("hover")
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"episode_length": 1.5}, "episode_length=1.5 must be an integer"),
+        ({"episode_length": True}, "episode_length=True must be an integer"),
+        ({"history_length": 2.5}, "targets.history_length=2.5 must be an integer"),
+        ({"variants": 1.5}, "terrain.variants=1.5 must be an integer"),
+        ({"payload_mass": True}, "scene.payload_mass=True must be a finite number"),
+        ({"payload_mass": float("inf")}, "scene.payload_mass=inf must be a finite number"),
+        ({"forward_speed": (0.5, "fast")}, r"command.forward_speed=\(0.5, 'fast'\) must be"),
+        ({"forward_speed": (0.5, 0.6, 0.7)}, "command.forward_speed="),
+    ],
+)
+def test_mistyped_values_are_refused_naming_the_field(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        load_scenario("terrain", **overrides)
+
+
+def test_ints_still_do_for_floats():
+    cfg = load_scenario("straight", payload_mass=10, forward_speed=(1, 1))
+    assert cfg.scene.payload_mass == 10 and cfg.command.forward_speed == (1.0, 1.0)

@@ -5,7 +5,9 @@ Every field of :class:`quadteam.ppo.train.TrainConfig` is a flag
 ``--env NAME=VALUE`` (``--env payload_mass=10 --env forward_speed=0.5,1.0``).
 A config file (``train/configs/<name>.toml``) gives the starting values, and
 may set ``time_limit_s`` (``--time-limit`` overrides it).
-``--resume RUN_DIR`` continues a run from its latest checkpoint.
+``--resume RUN_DIR`` continues a run from its latest checkpoint.  Ctrl-C
+(SIGINT) or SIGTERM stops a run after its current iteration with a
+checkpoint and says how to resume it (exit code 130 or 143).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from pathlib import Path
 
 import quadteam
 from quadteam import physics
-from quadteam.config import load_scenario
+from quadteam.config import load_scenario, parse_bool
 from quadteam.ppo import runner
 from quadteam.ppo.checkpoint import CheckpointError
 from quadteam.ppo.networks import NetworkConfig
@@ -43,9 +45,16 @@ def _parse_value(text: str):
     return text
 
 
+def _bool_flag(text: str) -> bool:
+    try:
+        return parse_bool(text)
+    except ValueError as e:  # argparse prefixes the flag's name
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def _flag_type(field: dataclasses.Field):
     if field.type in ("bool", bool):
-        return lambda s: _parse_value(s) is True
+        return _bool_flag
     return {"int": int, "float": float, "str": str}.get(str(field.type), str)
 
 
@@ -102,8 +111,11 @@ def _run(env, cfg: TrainConfig, run_dir: Path, resume: bool, args, time_limit=No
             env, cfg, run_dir, resume=resume, progress=not args.no_progress,
             time_limit_s=time_limit,
         )  # fmt: skip
-    except (FileExistsError, CheckpointError, runner.TrainingDiverged) as e:
+    except (FileExistsError, CheckpointError, runner.TrainingDiverged, runner.RunDirInUse) as e:
         raise SystemExit(f"error: {e}") from None
+    except runner.TrainingInterrupted as e:
+        print(str(e), file=sys.stderr, flush=True)
+        raise SystemExit(e.exit_code) from None
 
 
 def main(argv: list[str] | None = None) -> dict:

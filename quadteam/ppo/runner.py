@@ -7,13 +7,22 @@ A run directory holds::
     tb/                the same metrics for TensorBoard
     checkpoints/       orbax checkpoints of the whole training state
     policy.npz         the final policy trees and observation statistics
+    .lock              flock'd by the training that owns the directory
+
+One training at a time owns a directory (:func:`claim`); a fresh run refuses
+one that already holds metrics or checkpoints; SIGINT and SIGTERM stop a run
+at the end of its iteration with a checkpoint (:class:`TrainingInterrupted`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import json
 import math
+import os
+import signal
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -31,10 +40,139 @@ from quadteam.ppo.train import TrainConfig, TrainState, make_train
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.jsonl"
 POLICY_FILE = "policy.npz"
+LOCK_FILE = ".lock"
+CHECKPOINT_DIR = "checkpoints"
 
 
 class TrainingDiverged(RuntimeError):
     """The loss became non-finite."""
+
+
+class RunDirInUse(RuntimeError):
+    """Another process is training into the same run directory."""
+
+
+class TrainingInterrupted(RuntimeError):
+    """SIGINT or SIGTERM stopped the run after a checkpointed iteration."""
+
+    def __init__(self, signum: int, run_dir: Path, step: int | None, last: dict[str, Any]):
+        self.signum, self.run_dir, self.step, self.last = signum, run_dir, step, last
+        name = signal.Signals(signum).name
+        super().__init__(
+            f"{name}: stopped after iteration {step}, checkpoint {step} in "
+            f"{run_dir / CHECKPOINT_DIR}; resume with: python -m train.train --resume {run_dir}"
+        )
+
+    @property
+    def exit_code(self) -> int:
+        """The shell's convention for a death by this signal (130 for SIGINT, 143 for SIGTERM)."""
+        return 128 + self.signum
+
+
+def claim(run_dir: Path):
+    """Claims ``run_dir`` for this process; returns the open lock file (close it to release).
+
+    ``flock`` rather than a marker file: the kernel drops the lock when the
+    process dies however it dies, so a crashed or killed run never leaves the
+    directory stuck, and a second writer is refused at once.
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    f = (run_dir / LOCK_FILE).open("a+")
+    try:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.seek(0)
+        holder = f.read().strip()
+        f.close()
+        raise RunDirInUse(
+            f"{run_dir} is in use by another training"
+            f"{f' (pid {holder})' if holder else ''}; wait for it or choose another --run-dir"
+        ) from None
+    f.truncate(0)
+    f.write(f"{os.getpid()}\n")
+    f.flush()
+    return f
+
+
+def read_metrics(run_dir: Path) -> list[dict[str, Any]]:
+    """The rows of ``metrics.jsonl``, skipping a torn last line (a run killed mid-write)."""
+    path = Path(run_dir) / METRICS_FILE
+    if not path.exists():
+        return []
+    lines = [x for x in path.read_text().splitlines() if x.strip()]
+    rows = []
+    for i, line in enumerate(lines):
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            if i == len(lines) - 1:
+                break  # only the last line can be half-written; anything else is damage
+            raise ValueError(f"{path}: line {i + 1} is not JSON") from None
+    return rows
+
+
+def truncate_metrics(run_dir: Path, iteration: int) -> None:
+    """Keeps the rows of iterations <= ``iteration`` (and drops a torn last line).
+
+    A run killed after logging but before its next checkpoint would otherwise
+    log those iterations twice when resumed from that checkpoint.
+    """
+    path = Path(run_dir) / METRICS_FILE
+    if not path.exists():
+        return
+    rows = [r for r in read_metrics(run_dir) if r.get("iteration", 0) <= iteration]
+    atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in rows))
+
+
+def _holds_a_run(run_dir: Path) -> str | None:
+    """What in ``run_dir`` a fresh run would clobber, or None."""
+    if (run_dir / METRICS_FILE).exists():
+        return METRICS_FILE
+    ckpt = run_dir / CHECKPOINT_DIR
+    if ckpt.is_dir() and any(ckpt.iterdir()):
+        return f"{CHECKPOINT_DIR}/"
+    return None
+
+
+class _StopOnSignal:
+    """SIGINT and SIGTERM ask the loop to stop at the end of its iteration.
+
+    A second signal restores the previous handlers and re-delivers itself, so
+    a stuck run can still be killed; the handlers are restored on exit.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def _handle(self, signum, frame):
+        if self.signum is not None:
+            self._restore()
+            signal.raise_signal(signum)
+            return
+        self.signum = signum
+        print(
+            f"\n{signal.Signals(signum).name}: stopping after this iteration (with a checkpoint)",
+            flush=True,
+        )
+
+    def _restore(self):
+        for s, h in self._previous.items():
+            signal.signal(s, h)
+        self._previous = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():  # signals need it
+            for s in self.SIGNALS:
+                self._previous[s] = signal.signal(s, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        self._restore()
+        return False
 
 
 def save_config(run_dir: Path, scenario: ScenarioConfig, cfg: TrainConfig) -> None:
@@ -100,21 +238,40 @@ def train(
     ``run_dir`` (whose config the caller loaded with :func:`load_config`).
     ``time_limit_s`` stops earlier, after the first iteration that ends past
     that many seconds of training (compilation excluded), with a checkpoint
-    and the policy written as at a normal end.
+    and the policy written as at a normal end.  SIGINT and SIGTERM do the same
+    at the end of the current iteration and then raise
+    :class:`TrainingInterrupted`.  The directory is claimed (:func:`claim`)
+    before anything is compiled or written.
     """
     run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    if not resume and (run_dir / METRICS_FILE).exists():
-        raise FileExistsError(f"{run_dir} already holds a run; pass --resume to continue it")
+    lock = claim(run_dir)
+    try:
+        with _StopOnSignal() as stop:
+            last = _train(env, cfg, run_dir, resume, progress, time_limit_s, stop)
+    finally:
+        lock.close()  # releases the flock
+    if stop.signum is not None:
+        raise TrainingInterrupted(stop.signum, run_dir, last.get("iteration"), last)
+    return last
+
+
+def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop) -> dict[str, Any]:
+    if not resume and (found := _holds_a_run(run_dir)):
+        raise FileExistsError(
+            f"{run_dir} already holds a run ({found}); pass --resume to continue it "
+            "or choose another --run-dir"
+        )
     # On resume too: config.json records what the run continues with.
     save_config(run_dir, env.config, cfg)
     trainer = make_train(env, cfg)
-    mgr = checkpoint.manager(run_dir / "checkpoints", cfg.keep_checkpoints)
+    mgr = checkpoint.manager(run_dir / CHECKPOINT_DIR, cfg.keep_checkpoints)
 
     state = trainer.init(jax.random.PRNGKey(cfg.seed))
     if resume:
         state = trainer.shard(checkpoint.restore(mgr, env, state))
     start = int(state.iteration)
+    if resume:
+        truncate_metrics(run_dir, start)
 
     t0 = time.perf_counter()
     compiled = trainer.iteration.lower(state).compile()
@@ -139,7 +296,10 @@ def train(
             out_of_time = (
                 time_limit_s is not None and time.perf_counter() - train_start > time_limit_s
             )
-            last_one = done_it == cfg.num_iterations or out_of_time
+            # Read once: a signal landing later in this iteration is seen by the next one,
+            # so a stop always comes with its checkpoint.
+            stopping = stop.signum is not None
+            last_one = done_it == cfg.num_iterations or out_of_time or stopping
             if done_it % cfg.log_every == 0 or last_one:
                 host = _host(metrics)
                 elapsed = time.perf_counter() - window_start
@@ -160,7 +320,7 @@ def train(
                 if not math.isfinite(host["loss/total"]):
                     raise TrainingDiverged(
                         f"non-finite loss at iteration {done_it}; the latest good checkpoint "
-                        f"is {mgr.latest_step()} in {run_dir / 'checkpoints'}"
+                        f"is {mgr.latest_step()} in {run_dir / CHECKPOINT_DIR}"
                     )
                 writer.write(done_it, host)
                 last = host
@@ -176,6 +336,8 @@ def train(
                 checkpoint.save(mgr, env, state)
                 export_policy(run_dir, state)  # a run cut short still leaves a policy
             bar.update(1)
+            if stopping:
+                break
             if out_of_time:
                 bar.write(f"time limit of {time_limit_s:.0f} s reached after {done_it} iterations")
                 break

@@ -1,0 +1,246 @@
+"""A run directory survives kills, Ctrl-C, two writers and torn files.
+
+Real training processes (``python -m train.train``) are killed, interrupted
+and raced here, on the smallest run that still trains: the straight
+scenario on MuJoCo C, four environments, a 32x32 network.
+"""
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from quadteam import results
+from quadteam.evaluate import _tag
+from quadteam.fileio import atomic_path, atomic_savez_compressed, atomic_write_text
+from quadteam.ppo import runner
+from train import train as train_cli
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = [
+    "--config", "cpu", "--scenario", "straight", "--backend", "mujoco",
+    "--num_envs", "4", "--unroll_length", "5", "--num_minibatches", "2", "--num_epochs", "1",
+    "--hidden", "32,32", "--no-progress",
+]  # fmt: skip
+ENV = {
+    **os.environ,
+    "PYTHONPATH": str(ROOT),
+    "XLA_FLAGS": "--xla_cpu_enable_concurrency_optimized_scheduler=false",
+}
+
+
+def _start(*args) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "train.train", *args],
+        cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+
+
+def _wait_for(cond, proc: subprocess.Popen, timeout: float = 120.0, poll: float = 0.02):
+    end = time.monotonic() + timeout
+    while not cond():
+        if proc.poll() is not None:
+            out, err = proc.communicate()
+            pytest.fail(f"training exited early ({proc.returncode}):\n{out}\n{err}")
+        if time.monotonic() > end:
+            proc.kill()
+            pytest.fail("training did not get there in time")
+        time.sleep(poll)
+
+
+def _iterations(run_dir: Path) -> list[int]:
+    return [r["iteration"] for r in runner.read_metrics(run_dir)]
+
+
+def _checkpoints(run_dir: Path) -> list[int]:
+    d = run_dir / "checkpoints"
+    return sorted(int(p.name) for p in d.iterdir() if p.name.isdigit()) if d.is_dir() else []
+
+
+def _assert_policy_loads(run_dir: Path) -> None:
+    with np.load(run_dir / "policy.npz") as f:
+        assert "normalizer/mean" in f.files
+        for k in f.files:
+            f[k]  # every member decompresses
+
+
+# The helper alone, without the package (whose import brings in JAX): a quick child.
+CHILD = """
+import importlib.util, sys, numpy as np
+spec = importlib.util.spec_from_file_location("fileio", sys.argv[2])
+fileio = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(fileio)
+atomic_savez_compressed = fileio.atomic_savez_compressed
+path = sys.argv[1]
+print("ready", flush=True)
+i = 1
+while True:
+    atomic_savez_compressed(path, a=np.random.default_rng(i).random(1_500_000), version=i)
+    i += 1
+"""
+
+
+def test_atomic_write_keeps_the_previous_file_under_sigkill(tmp_path):
+    """A child rewrites a large .npz in a loop and is SIGKILLed at random moments."""
+    path = tmp_path / "policy.npz"
+    atomic_savez_compressed(path, a=np.zeros(3), version=0)
+    rng = random.Random(0)
+    mid_write = 0
+    for _ in range(8):
+        child = subprocess.Popen(
+            [sys.executable, "-c", CHILD, str(path), str(ROOT / "quadteam" / "fileio.py")],
+            cwd=ROOT,
+            env=ENV,
+            stdout=subprocess.PIPE,
+        )
+        while (line := child.stdout.readline()) and line.strip() != b"ready":
+            pass  # import chatter
+        assert line.strip() == b"ready"
+        time.sleep(rng.uniform(0.05, 0.6))
+        child.send_signal(signal.SIGKILL)
+        child.wait()
+        with np.load(path) as f:  # always whole: the old version or a new one
+            v = int(f["version"])
+            if v:
+                np.testing.assert_array_equal(f["a"], np.random.default_rng(v).random(1_500_000))
+        strays = list(tmp_path.glob(".policy.npz.*.tmp"))
+        mid_write += bool(strays)  # killed while writing: the temporary file is left
+        for s in strays:
+            s.unlink()
+    assert mid_write > 0, "no kill landed during a write; the test proved nothing"
+    assert [p.name for p in tmp_path.iterdir()] == ["policy.npz"]
+
+
+def test_atomic_text_replaces_whole(tmp_path):
+    path = tmp_path / "config.json"
+    atomic_write_text(path, "old\n")
+    atomic_write_text(path, "new\n")
+    assert path.read_text() == "new\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["config.json"]
+    with pytest.raises(RuntimeError):  # a failed write leaves the old file, no temp
+        with atomic_path(path) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("disk full")
+    assert path.read_text() == "new\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["config.json"]
+
+
+def test_second_writer_is_refused_then_kill_and_resume_has_no_duplicate_rows(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = _start(*TINY, "--num_iterations", "100000", "--checkpoint_every", "40",
+                  "--run-dir", str(run_dir))  # fmt: skip
+    try:
+        _wait_for(lambda: (run_dir / "config.json").exists(), proc)
+        config_before = (run_dir / "config.json").stat().st_mtime_ns
+        for argv in (
+            [*TINY, "--num_iterations", "3", "--run-dir", str(run_dir)],
+            ["--resume", str(run_dir), "--no-progress"],
+        ):
+            t0 = time.monotonic()
+            with pytest.raises(SystemExit, match=r"error: .*run.* is in use by another training"):
+                train_cli.main(argv)
+            assert time.monotonic() - t0 < 60
+        assert (run_dir / "config.json").stat().st_mtime_ns == config_before  # untouched
+        # Killed between checkpoints: metrics.jsonl holds rows past the latest one.
+        _wait_for(lambda: _checkpoints(run_dir) and max(_iterations(run_dir) or [0]) >= 45, proc)
+        time.sleep(random.Random(1).uniform(0, 0.3))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    finally:
+        proc.kill()
+        proc.communicate()
+    latest = _checkpoints(run_dir)[-1]
+    before = _iterations(run_dir)
+    assert max(before) > latest, (before, latest)
+    _assert_policy_loads(run_dir)
+    # Resuming needs no clean-up: the kernel dropped the dead run's lock.
+    train_cli.main(["--resume", str(run_dir), "--num_iterations", str(latest + 3), "--no-progress"])
+    after = _iterations(run_dir)
+    assert after == list(range(1, latest + 4)), after
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_stops_with_a_checkpoint_and_the_resume_command(tmp_path, signum):
+    run_dir = tmp_path / "run"
+    proc = _start(*TINY, "--num_iterations", "100000", "--checkpoint_every", "100000",
+                  "--run-dir", str(run_dir))  # fmt: skip
+    try:
+        _wait_for(lambda: len(_iterations(run_dir)) >= 3, proc)
+        proc.send_signal(signum)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 128 + signum, (proc.returncode, out, err)
+    assert "Traceback" not in err, err
+    stopped = _iterations(run_dir)[-1]
+    assert _checkpoints(run_dir) == [stopped], (out, err)  # none before: checkpoint_every is huge
+    assert f"python -m train.train --resume {run_dir}" in err
+    assert f"checkpoint {stopped}" in err
+    _assert_policy_loads(run_dir)
+    # The directory is free again, and a resumed run picks up where it stopped.
+    assert runner.claim(run_dir).close() is None
+
+
+def test_a_torn_last_metrics_line_is_skipped(tmp_path):
+    rows = [{"iteration": 1, "env_steps": 20}, {"iteration": 2, "env_steps": 40}]
+    text = "".join(json.dumps(r) + "\n" for r in rows)
+    (tmp_path / "metrics.jsonl").write_text(text + '{"iteration": 3, "env_st')
+    m = results.load_metrics(tmp_path)
+    np.testing.assert_array_equal(m["iteration"], [1, 2])
+    assert runner.read_metrics(tmp_path) == rows
+    runner.truncate_metrics(tmp_path, 1)  # as a resume from checkpoint 1 does
+    assert (tmp_path / "metrics.jsonl").read_text() == json.dumps(rows[0]) + "\n"
+    # Only the last line can be torn: a bad line before it is damage, and said so.
+    (tmp_path / "metrics.jsonl").write_text('{"iter\n' + text)
+    with pytest.raises(ValueError, match="line 1"):
+        results.load_metrics(tmp_path)
+
+
+def test_a_fresh_run_refuses_a_directory_with_only_checkpoints(tmp_path):
+    run_dir = tmp_path / "run"
+    (run_dir / "checkpoints" / "7").mkdir(parents=True)
+    with pytest.raises(SystemExit, match=r"error: .*already holds a run \(checkpoints/\)"):
+        train_cli.main([*TINY, "--num_iterations", "1", "--run-dir", str(run_dir)])
+    assert not (run_dir / "config.json").exists()  # refused before writing anything
+
+
+@pytest.mark.parametrize(
+    "text, value",
+    [("1", True), ("0", False), ("true", True), ("False", False), ("YES", True),
+     ("no", False), ("On", True), ("off", False)],
+)  # fmt: skip
+def test_boolean_flags_take_the_usual_spellings(text, value):
+    parser = train_cli.build_parser()
+    args = parser.parse_args(["--normalize_observations", text, "--random_initial_step", text])
+    assert args.normalize_observations is value and args.random_initial_step is value
+
+
+@pytest.mark.parametrize("flag", ["--normalize_observations", "--random_initial_step"])
+@pytest.mark.parametrize("text", ["maybe", "2", "", "tru"])
+def test_other_boolean_spellings_are_refused_by_name(flag, text, capsys):
+    with pytest.raises(SystemExit):
+        train_cli.build_parser().parse_args([flag, text])
+    err = capsys.readouterr().err
+    assert f"argument {flag}" in err and "not a boolean" in err
+
+
+def test_evaluations_with_another_seed_or_episode_count_are_kept_apart():
+    summary = {
+        "scenario": "straight", "payload_mass": 8.0, "zscale": 0.0, "backend": "mujoco",
+        "deterministic": True, "episodes": 16, "seed": 0,
+        "command": {"forward_speed": 0.75, "yaw_rate": 0.0},
+    }  # fmt: skip
+    tags = {
+        _tag(summary),
+        _tag({**summary, "seed": 1}),
+        _tag({**summary, "episodes": 4}),
+        _tag({**summary, "deterministic": False}),
+    }
+    assert len(tags) == 4

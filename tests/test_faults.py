@@ -166,26 +166,66 @@ def test_second_writer_is_refused_then_kill_and_resume_has_no_duplicate_rows(tmp
     assert after == list(range(1, latest + 4)), after
 
 
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_a_signal_stops_with_a_checkpoint_and_the_resume_command(tmp_path, signum):
-    run_dir = tmp_path / "run"
-    proc = _start(*TINY, "--num_iterations", "100000", "--checkpoint_every", "100000",
-                  "--run-dir", str(run_dir))  # fmt: skip
+SIGNALS = {"SIGINT": signal.SIGINT, "SIGTERM": signal.SIGTERM}
+
+
+@pytest.fixture(scope="module")
+def interrupted(tmp_path_factory):
+    """One training per signal, run side by side (their start-up is most of the time)."""
+    root = tmp_path_factory.mktemp("signals")
+    procs = {
+        name: (
+            _start(
+                *TINY,
+                "--num_iterations",
+                "100000",
+                "--checkpoint_every",
+                "100000",
+                "--run-dir",
+                str(root / name),
+            ),  # fmt: skip
+            root / name,
+        )
+        for name in SIGNALS
+    }
+    done = {}
     try:
-        _wait_for(lambda: len(_iterations(run_dir)) >= 3, proc)
-        proc.send_signal(signum)
-        out, err = proc.communicate(timeout=120)
+        for name, (proc, run_dir) in procs.items():
+            _wait_for(lambda run_dir=run_dir: len(_iterations(run_dir)) >= 3, proc)
+            proc.send_signal(SIGNALS[name])
+        for name, (proc, run_dir) in procs.items():
+            out, err = proc.communicate(timeout=120)
+            done[name] = (proc.returncode, out, err, run_dir)
     finally:
-        proc.kill()
-    assert proc.returncode == 128 + signum, (proc.returncode, out, err)
+        for proc, _ in procs.values():
+            proc.kill()
+    return done
+
+
+@pytest.mark.parametrize("name", list(SIGNALS))
+def test_a_signal_stops_with_a_checkpoint_and_the_resume_command(interrupted, name):
+    returncode, out, err, run_dir = interrupted[name]
+    assert returncode == 128 + SIGNALS[name], (returncode, out, err)
     assert "Traceback" not in err, err
     stopped = _iterations(run_dir)[-1]
     assert _checkpoints(run_dir) == [stopped], (out, err)  # none before: checkpoint_every is huge
     assert f"python -m train.train --resume {run_dir}" in err
     assert f"checkpoint {stopped}" in err
     _assert_policy_loads(run_dir)
-    # The directory is free again, and a resumed run picks up where it stopped.
-    assert runner.claim(run_dir).close() is None
+    # The directory is free again.
+    runner.claim(run_dir).close()
+
+
+def test_signal_handlers_are_restored(tmp_path):
+    """In-process: the handlers in place before training are back after it."""
+    sentinel = lambda signum, frame: None  # noqa: E731
+    previous = signal.signal(signal.SIGTERM, sentinel)
+    try:
+        with runner._StopOnSignal() as stop:
+            assert signal.getsignal(signal.SIGTERM) == stop._handle
+        assert signal.getsignal(signal.SIGTERM) is sentinel
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def test_a_torn_last_metrics_line_is_skipped(tmp_path):

@@ -133,9 +133,11 @@ def evaluate(run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True) -
     tag = _tag(summary)
     summary["trajectory"] = f"{tag}.npz"
     # Atomic: a killed evaluation leaves an earlier file with this tag whole.
+    # float32: the trajectories are for plots and metrics, and half the size
+    # keeps an evaluation small enough to commit beside its run.
     atomic_savez_compressed(
         out_dir / f"{tag}.npz",
-        **{k: v for k, v in traj.items() if k not in ("events", "qpos0")},
+        **{k: v.astype(np.float32) for k, v in traj.items() if k not in ("events", "qpos0")},
         dt=dt,
     )
     if video:

@@ -41,9 +41,15 @@ def load_metrics(run_dir: Path) -> dict[str, np.ndarray]:
 
 
 def load_evaluations(run_dir: Path) -> list[tuple[dict[str, Any], dict[str, np.ndarray]]]:
-    """``(summary, trajectory)`` for every evaluation written under ``run_dir/eval``."""
+    """``(summary, trajectory)`` for every evaluation written under ``run_dir/eval``.
+
+    Summaries whose trajectory file was not kept (a committed run keeps a
+    few) are left out.
+    """
     out = []
     for summary_path in sorted((Path(run_dir) / "eval").glob("*.json")):
+        if not summary_path.with_suffix(".npz").exists():
+            continue
         with np.load(summary_path.with_suffix(".npz")) as f:
             traj = {k: f[k] for k in f.files}
         out.append((json.loads(summary_path.read_text()), traj))
@@ -128,10 +134,15 @@ def plot_sweep(run_dir: Path, name: str = "sweep", out: Path | None = None) -> P
 
     run_dir = Path(run_dir)
     rows = sweep_rows(run_dir, name)
+    out = out or run_dir / "sweep" / f"{name}.png"
+    if out.exists() and not any((run_dir / "eval" / r["trajectory"]).exists() for r in rows):
+        return out  # a committed sweep without its trajectories: its saved figure stands
     turning = any(r["yaw_rate"] != 0 for r in rows)
     fig, axes = plt.subplots(1, 2 if turning else 1, figsize=(12 if turning else 7, 3.8))
     axes = np.atleast_1d(axes)
     for r in rows:
+        if not (run_dir / "eval" / r["trajectory"]).exists():
+            continue  # a committed run keeps the table, not every trajectory
         with np.load(run_dir / "eval" / r["trajectory"]) as f:
             alive = f["alive"] > 0
             t = np.arange(alive.shape[0]) * float(f["dt"])
@@ -149,7 +160,6 @@ def plot_sweep(run_dir: Path, name: str = "sweep", out: Path | None = None) -> P
         ax.legend(fontsize=7)
     fig.suptitle(f"{rows[0]['scenario']}: {run_dir.name}")
     fig.tight_layout()
-    out = out or run_dir / "sweep" / f"{name}.png"
     with atomic_path(out) as tmp:  # the figure sits beside the tables: as whole as they are
         fig.savefig(tmp, dpi=110, format=Path(out).suffix[1:] or "png")
     plt.close(fig)

@@ -18,6 +18,16 @@ import typing
 from pathlib import Path
 from typing import Any
 
+from quadteam.checks import (
+    NON_NEGATIVE,
+    POSITIVE,
+    at_least,
+    check_type,
+    one_of,
+    ordered_pair,
+    require,
+    validate,
+)
 from quadteam.physics import BACKENDS
 from quadteam.rewards import Sharpness, Weights
 from quadteam.scene import STANDING_HEIGHT, SceneConfig
@@ -42,10 +52,7 @@ class CommandConfig:
     """Payload yaw rate (rad/s); the paper's curve motion uses -0.2."""
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            lo, hi = getattr(self, f.name)
-            if not lo <= hi:
-                raise ValueError(f"command.{f.name}=({lo}, {hi}) needs low <= high")
+        validate(self, {f.name: ordered_pair() for f in dataclasses.fields(self)})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,13 +71,13 @@ class TargetConfig:
     """Length of the yaw-rate and yaw histories (Appendix B: 12)."""
 
     def __post_init__(self):
-        if not 0 < self.h_min <= self.h0 <= self.h_max:
-            raise ValueError(
-                f"h_min={self.h_min}, h0={self.h0}, h_max={self.h_max}"
-                " need 0 < h_min <= h0 <= h_max"
-            )
-        if self.history_length < 1:
-            raise ValueError(f"history_length={self.history_length} must be at least 1")
+        validate(self, {"h0": POSITIVE, "k_h": NON_NEGATIVE, "history_length": at_least(1)})
+        require(
+            0 < self.h_min <= self.h0 <= self.h_max,
+            "h_min, h0, h_max",
+            (self.h_min, self.h0, self.h_max),
+            "need 0 < h_min <= h0 <= h_max",
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,9 +95,15 @@ class TerminationConfig:
     """The payload has tipped when tilted more than this (rad, from level)."""
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            if getattr(self, f.name) <= 0:
-                raise ValueError(f"termination.{f.name}={getattr(self, f.name)} must be positive")
+        validate(
+            self,
+            {
+                "min_trunk_height": POSITIVE,
+                "max_trunk_tilt": (lambda v: 0 < v <= math.pi, "must lie in (0, pi]"),
+                "max_payload_drop": POSITIVE,
+                "max_payload_tilt": (lambda v: 0 < v <= math.pi, "must lie in (0, pi]"),
+            },
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,21 +128,20 @@ class ScenarioConfig:
     :mod:`quadteam.physics`."""
 
     def __post_init__(self):
-        if self.episode_length < 1:
-            raise ValueError(f"episode_length={self.episode_length} must be at least 1")
-        if self.backend not in BACKENDS:
-            raise ValueError(
-                f"backend={self.backend!r} is unknown; choose one of {', '.join(BACKENDS)}"
-            )
-        if not self.action_scale > 0:
-            raise ValueError(f"action_scale={self.action_scale} must be positive")
-        if self.terrain.zscale_max > self.scene.terrain_max_height:
-            raise ValueError(
-                f"terrain.zscale_max={self.terrain.zscale_max} exceeds "
-                f"scene.terrain_max_height={self.scene.terrain_max_height}"
-            )
-        if not all(math.isfinite(w) for w in self.weights.as_dict().values()):
-            raise ValueError(f"weights={self.weights} must be finite")
+        validate(
+            self,
+            {
+                "episode_length": at_least(1),
+                "action_scale": POSITIVE,
+                "backend": one_of(BACKENDS),
+            },
+        )
+        require(
+            self.terrain.zscale_max <= self.scene.terrain_max_height,
+            "terrain.zscale_max",
+            self.terrain.zscale_max,
+            f"exceeds scene.terrain_max_height={self.scene.terrain_max_height}",
+        )
 
 
 def scenario_names() -> list[str]:
@@ -200,40 +212,10 @@ def parse_bool(text: str) -> bool:
     raise ValueError(f"{text!r} is not a boolean; use one of {'/'.join(_TRUE + _FALSE)}")
 
 
-def _fits(typ, value) -> bool:
-    """Whether ``value`` is of the annotation ``typ`` (other annotations: not checked)."""
-    if typ is bool:
-        return isinstance(value, bool)
-    if typ is int:  # bool is an int to Python, never to a config
-        return isinstance(value, int) and not isinstance(value, bool)
-    if typ is float:
-        return (
-            isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-        )
-    if typ is str:
-        return isinstance(value, str)
-    if typing.get_origin(typ) is tuple:
-        if not isinstance(value, list | tuple):
-            return False
-        args = typing.get_args(typ)
-        kinds = [args[0]] * len(value) if Ellipsis in args else list(args)
-        return len(kinds) == len(value) and all(map(_fits, kinds, value))
-    return True
-
-
-def _check_type(name: str, typ, value) -> None:
-    """A ValueError naming the field whose value is not of its annotated type.
-
-    Without it ``episode_length=1.5`` or ``payload_mass=true`` would reach the
-    physics and fail far away (or not at all) instead of here.
-    """
-    if not _fits(typ, value):
-        kinds = {int: "an integer", float: "a finite number", bool: "true or false", str: "text"}
-        raise ValueError(f"{name}={value!r} must be {kinds.get(typ, typ)}")
-
-
 def from_dict(cls, tree: dict, prefix: str = ""):
     """Builds dataclass ``cls`` from a nested dict (as ``dataclasses.asdict`` writes it)."""
+    if not isinstance(tree, dict):
+        raise ValueError(f"{prefix.rstrip('.') or cls.__name__}={tree!r} must be a table of fields")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(tree) - names
@@ -245,7 +227,7 @@ def from_dict(cls, tree: dict, prefix: str = ""):
         if dataclasses.is_dataclass(typ):
             kwargs[key] = from_dict(typ, value, f"{prefix}{key}.")
             continue
-        _check_type(f"{prefix}{key}", typ, value)
+        check_type(f"{prefix}{key}", typ, value)
         if typing.get_origin(typ) is tuple:
             kind = int if typing.get_args(typ)[0] is int else float
             kwargs[key] = tuple(kind(v) for v in value)

@@ -74,3 +74,17 @@ def atomic_savez_compressed(path: str | os.PathLike, **arrays: Any) -> None:
     with atomic_path(path) as tmp, tmp.open("wb") as f:
         np.savez_compressed(f, **arrays)
         f.flush()
+
+
+def remove_stray_temporaries(directory: str | os.PathLike) -> list[Path]:
+    """Deletes the ``.<name>.*.tmp`` files a killed writer left in ``directory``.
+
+    Only for a directory this process owns (a claimed run directory): another
+    writer's temporary file is in use until its rename.
+    """
+    removed = []
+    for tmp in Path(directory).glob(".*.tmp"):
+        if tmp.is_file():
+            tmp.unlink(missing_ok=True)
+            removed.append(tmp)
+    return removed

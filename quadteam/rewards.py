@@ -35,38 +35,82 @@ import dataclasses
 
 import jax.numpy as jp
 
+from quadteam.checks import POSITIVE, validate
 from quadteam.targets import wrap_angle
 
 # --- Table III terms -------------------------------------------------------
+#
+# Shapes are checked when a term is traced (free under jit): a mismatch that
+# NumPy broadcasting would silently accept (``[4, 1]`` against ``[4, 2]``,
+# ``[4]`` against ``[4, 1]``) raises a ValueError naming the argument.
+
+
+def safe_norm(x: jp.ndarray, axis: int = -1) -> jp.ndarray:
+    """``||x||`` over ``axis`` whose gradient is 0, not NaN, where ``x`` is 0.
+
+    ``jp.linalg.norm``'s gradient at a zero error is 0/0: one team that tracks
+    a target exactly would put NaN into every parameter.
+    """
+    sq = jp.sum(jp.square(x), axis=axis)
+    pos = sq > 0
+    return jp.where(pos, jp.sqrt(jp.where(pos, sq, 1.0)), 0.0)
+
+
+def _shape(x) -> tuple[int, ...]:
+    return tuple(jp.shape(x))
+
+
+def _same(term: str, a_name: str, a, b_name: str, b, last: int | None = None) -> None:
+    sa, sb = _shape(a), _shape(b)
+    if sa != sb or (last is not None and (not sa or sa[-1] != last)):
+        want = f"equal shapes [..., {last}]" if last is not None else "equal shapes"
+        raise ValueError(f"rewards.{term}: {a_name} {sa} and {b_name} {sb} need {want}")
+
+
+def _leading(term: str, lead_name: str, lead, full_name: str, full, tail: int = 1) -> None:
+    """``lead``'s shape must be ``full``'s without its last ``tail`` axes."""
+    sl, sf = _shape(lead), _shape(full)
+    if len(sf) < tail or sl != sf[: len(sf) - tail]:
+        raise ValueError(
+            f"rewards.{term}: {lead_name} {sl} must have the shape of {full_name} {sf} "
+            f"without its last {'axis' if tail == 1 else f'{tail} axes'}"
+        )
 
 
 def vertex_track(target_xy: jp.ndarray, agent_xy: jp.ndarray, delta: float) -> jp.ndarray:
     """r_vr = exp(-delta ||P_vertex - P||); ``[A, 2]`` each -> ``[A]``."""
-    return jp.exp(-delta * jp.linalg.norm(target_xy - agent_xy, axis=-1))
+    _same("vertex_track", "target_xy", target_xy, "agent_xy", agent_xy, last=2)
+    return jp.exp(-delta * safe_norm(target_xy - agent_xy))
 
 
 def linear_velocity(target_v: jp.ndarray, agent_v: jp.ndarray, delta: float) -> jp.ndarray:
     """r_lv = exp(-delta ||v_hat - v||); ``[A, 2]`` each -> ``[A]``."""
-    return jp.exp(-delta * jp.linalg.norm(target_v - agent_v, axis=-1))
+    _same("linear_velocity", "target_v", target_v, "agent_v", agent_v, last=2)
+    return jp.exp(-delta * safe_norm(target_v - agent_v))
 
 
 def yaw_align(payload_yaw: jp.ndarray, agent_yaw: jp.ndarray, delta: float) -> jp.ndarray:
     """r_ya = exp(-delta |psi_p - psi|), angle difference wrapped; ``[]``, ``[A]`` -> ``[A]``."""
-    return jp.exp(-delta * jp.abs(wrap_angle(payload_yaw - agent_yaw)))
+    _leading("yaw_align", "payload_yaw", payload_yaw, "agent_yaw", agent_yaw)
+    return jp.exp(-delta * jp.abs(wrap_angle(jp.expand_dims(payload_yaw, -1) - agent_yaw)))
 
 
 def yaw_rate(target_rate: jp.ndarray, rate_history: jp.ndarray, delta: float) -> jp.ndarray:
     """r_yr = exp(-delta ||psi_dot_hat - psi_dot_H||); ``[]``, ``[H]`` -> ``[]``."""
-    return jp.exp(-delta * jp.linalg.norm(target_rate - rate_history))
+    _leading("yaw_rate", "target_rate", target_rate, "rate_history", rate_history)
+    return jp.exp(-delta * safe_norm(jp.expand_dims(target_rate, -1) - rate_history))
 
 
 def angle_adjust(yaw_history: jp.ndarray, delta: float) -> jp.ndarray:
     """r_aa = exp(-delta ||psi_H||); ``[H]`` -> ``[]``."""
-    return jp.exp(-delta * jp.linalg.norm(yaw_history))
+    if not _shape(yaw_history):
+        raise ValueError("rewards.angle_adjust: yaw_history needs a history axis [..., H]")
+    return jp.exp(-delta * safe_norm(yaw_history))
 
 
 def height(target_h: jp.ndarray, agent_h: jp.ndarray, delta: float) -> jp.ndarray:
     """r_h = exp(-delta |h_hat - h|); ``[A]`` each -> ``[A]``."""
+    _same("height", "target_h", target_h, "agent_h", agent_h)
     return jp.exp(-delta * jp.abs(target_h - agent_h))
 
 
@@ -89,13 +133,16 @@ def foot_clearance(
       foot_velocity: ``[A, F, 3]`` world velocity of each foot (x-y used).
       clearance: wanted swing height above terrain (Table III: 0.1 m).
     """
-    speed = jp.linalg.norm(foot_velocity[..., :2], axis=-1)
+    _same("foot_clearance", "foot_height", foot_height, "terrain_height", terrain_height)
+    _leading("foot_clearance", "foot_height", foot_height, "foot_velocity", foot_velocity)
+    speed = safe_norm(foot_velocity[..., :2])
     return -jp.sum(jp.square(clearance + terrain_height - foot_height) * speed)
 
 
 def slip(foot_velocity: jp.ndarray, contact: jp.ndarray) -> jp.ndarray:
     """c_slp = -sum_ij ||v_foot|| over feet in contact; ``[A, F, 3]``, ``[A, F]`` -> ``[]``."""
-    return -jp.sum(contact * jp.linalg.norm(foot_velocity, axis=-1))
+    _leading("slip", "contact", contact, "foot_velocity", foot_velocity)
+    return -jp.sum(contact * safe_norm(foot_velocity))
 
 
 def irregular_pitch(pitch: jp.ndarray) -> jp.ndarray:
@@ -128,6 +175,11 @@ class Sharpness:
     height: float = 10.0
     """Per metre of height error: 0.05 m off gives 0.61."""
 
+    def __post_init__(self):
+        # NaN gave a finite junk reward under jit; a negative value made the
+        # exp terms grow without bound (1e6) instead of decay with the error.
+        validate(self, {f.name: POSITIVE for f in dataclasses.fields(self)})
+
 
 @dataclasses.dataclass(frozen=True)
 class Weights:
@@ -143,6 +195,9 @@ class Weights:
     foot_clearance: float = 0.0
     slip: float = 0.0
     irregular_pitch: float = 0.0
+
+    def __post_init__(self):
+        validate(self)  # finite numbers; a negative weight is allowed (it flips a term)
 
     def __add__(self, other: Weights) -> Weights:
         return Weights(

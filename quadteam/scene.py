@@ -29,6 +29,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from quadteam.checks import POSITIVE, at_least, between, each, require, validate
+
 ROBOT_XML = Path(__file__).resolve().parent.parent / "envs" / "robot.xml"
 
 LEG_NAMES = ("LF", "RF", "LH", "RH")
@@ -44,6 +46,25 @@ SUPPORT_TOP = 0.2
 NUM_JOINTS = 12
 FOOT_RADIUS = 0.03  # robot.xml foot sphere
 NUM_FEET = 4
+
+
+_SCENE_RULES = {
+    "num_agents": at_least(1),
+    "payload_mass": POSITIVE,
+    "payload_size": each(POSITIVE),
+    "vertex_radius": POSITIVE,
+    "friction": POSITIVE,
+    "restitution_payload": between(0, 1, open=True),
+    "restitution_terrain": between(0, 1, open=True),
+    "contact_frequency": POSITIVE,
+    "timestep": POSITIVE,
+    "control_dt": POSITIVE,
+    "solver_iterations": at_least(1),
+    "ls_iterations": at_least(1),
+    "terrain_size": each(POSITIVE),
+    "terrain_resolution": POSITIVE,
+    "terrain_max_height": POSITIVE,
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,38 +115,13 @@ class SceneConfig:
     stored in [0, terrain_max_height]."""
 
     def __post_init__(self):
-        _require(self.num_agents >= 1, "num_agents", self.num_agents, "must be at least 1")
-        _require(self.payload_mass > 0, "payload_mass", self.payload_mass, "must be positive")
-        _require(
-            all(s > 0 for s in self.payload_size),
-            "payload_size",
-            self.payload_size,
-            "must be positive",
-        )
-        _require(self.vertex_radius > 0, "vertex_radius", self.vertex_radius, "must be positive")
-        _require(self.friction > 0, "friction", self.friction, "must be positive")
-        for name in ("restitution_payload", "restitution_terrain"):
-            value = getattr(self, name)
-            _require(0.0 < value < 1.0, name, value, "must lie in (0, 1)")
-        _require(self.timestep > 0, "timestep", self.timestep, "must be positive")
+        validate(self, _SCENE_RULES)
         ratio = self.control_dt / self.timestep
-        _require(
+        require(
             ratio >= 1 and abs(ratio - round(ratio)) < 1e-6,
             "control_dt",
             self.control_dt,
             f"must be a whole multiple of timestep={self.timestep}",
-        )
-        _require(
-            self.terrain_resolution > 0,
-            "terrain_resolution",
-            self.terrain_resolution,
-            "must be positive",
-        )
-        _require(
-            self.terrain_max_height > 0,
-            "terrain_max_height",
-            self.terrain_max_height,
-            "must be positive",
         )
 
     @property
@@ -144,11 +140,6 @@ class SceneConfig:
     def payload_rest_height(self) -> float:
         """Payload centre height above flat ground when resting on the supports."""
         return STANDING_HEIGHT + SUPPORT_TOP + 0.5 * self.payload_size[2]
-
-
-def _require(ok: bool, field: str, value, why: str):
-    if not ok:
-        raise ValueError(f"{field}={value!r} {why}")
 
 
 def vertex_offsets(num_agents: int, radius: float) -> np.ndarray:

@@ -24,7 +24,24 @@ import jax
 import jax.numpy as jp
 import numpy as np
 
+from quadteam.checks import NON_NEGATIVE, POSITIVE, at_least, between, one_of, require, validate
+
 CURRICULA = ("fixed", "adaptive")
+
+
+_TERRAIN_RULES = {
+    "zscale_step": POSITIVE,
+    "zscale_max": NON_NEGATIVE,
+    "frequency": POSITIVE,
+    "octaves": at_least(1),
+    "lacunarity": (lambda v: v > 1, "must exceed 1"),
+    "gain": between(0, 1, open=True),
+    "variants": at_least(1),
+    "seed": NON_NEGATIVE,
+    "curriculum": one_of(CURRICULA),
+    "promote_fraction": POSITIVE,
+    "demote_fraction": NON_NEGATIVE,
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,29 +78,19 @@ class TerrainConfig:
     """Adaptive curriculum: fraction of the commanded distance below which to demote."""
 
     def __post_init__(self):
-        checks = [
-            ("zscale_step", self.zscale_step > 0, "must be positive"),
-            ("zscale_max", self.zscale_max >= 0, "must be >= 0"),
-            ("frequency", self.frequency > 0, "must be positive"),
-            ("octaves", self.octaves >= 1, "must be at least 1"),
-            ("lacunarity", self.lacunarity > 1, "must exceed 1"),
-            ("gain", 0 < self.gain < 1, "must lie in (0, 1)"),
-            ("variants", self.variants >= 1, "must be at least 1"),
-            ("curriculum", self.curriculum in CURRICULA, f"must be one of {CURRICULA}"),
-            (
-                "demote_fraction",
-                0 <= self.demote_fraction < self.promote_fraction,
-                "must lie in [0, promote_fraction)",
-            ),
-        ]
-        for name, ok, why in checks:
-            if not ok:
-                raise ValueError(f"{name}={getattr(self, name)!r} {why}")
-        if not 0 <= self.initial_level < self.num_levels:
-            raise ValueError(
-                f"initial_level={self.initial_level} must lie in [0, {self.num_levels - 1}]"
-                " (levels run to zscale_max / zscale_step)"
-            )
+        validate(self, _TERRAIN_RULES)
+        require(
+            self.demote_fraction < self.promote_fraction,
+            "demote_fraction",
+            self.demote_fraction,
+            f"must be below promote_fraction={self.promote_fraction}",
+        )
+        require(
+            0 <= self.initial_level < self.num_levels,
+            "initial_level",
+            self.initial_level,
+            f"must lie in [0, {self.num_levels - 1}] (levels run to zscale_max / zscale_step)",
+        )
 
     @property
     def num_levels(self) -> int:

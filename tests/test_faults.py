@@ -284,3 +284,209 @@ def test_evaluations_with_another_seed_or_episode_count_are_kept_apart():
         _tag({**summary, "deterministic": False}),
     }
     assert len(tags) == 4
+
+
+# --- damaged checkpoints ---------------------------------------------------
+
+
+def _largest_data_file(step_dir: Path) -> Path:
+    files = [p for p in step_dir.rglob("*") if p.is_file() and p.name != "quadteam.sha256.json"]
+    return max(files, key=lambda p: p.stat().st_size)
+
+
+@pytest.fixture(scope="module")
+def three_checkpoints(tmp_path_factory):
+    """A tiny run with checkpoints 1, 2 and 3, copied fresh for each test."""
+    run_dir = tmp_path_factory.mktemp("ckpt") / "run"
+    train_cli.main([*TINY, "--num_iterations", "3", "--checkpoint_every", "1",
+                    "--run-dir", str(run_dir)])  # fmt: skip
+    assert _checkpoints(run_dir) == [1, 2, 3]
+    return run_dir
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip"])
+def test_a_damaged_checkpoint_is_set_aside_and_the_run_resumes_from_an_intact_one(
+    three_checkpoints, tmp_path, damage, capsys
+):
+    import shutil
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(three_checkpoints, run_dir)
+    victim = _largest_data_file(run_dir / "checkpoints" / "3")
+    data = bytearray(victim.read_bytes())
+    if damage == "truncate":
+        victim.write_bytes(data[: len(data) // 2])
+    else:
+        data[len(data) // 2] ^= 0x10
+        victim.write_bytes(bytes(data))
+    train_cli.main(["--resume", str(run_dir), "--num_iterations", "4", "--no-progress"])
+    out = capsys.readouterr().out
+    assert "warning: checkpoint 3 is damaged" in out, out
+    assert "does not match its SHA-256" in out, out
+    assert (run_dir / "checkpoints-damaged" / "3").is_dir()  # kept, not deleted
+    # Resumed from 2: iterations 3 and 4 were trained again, each logged once.
+    assert _iterations(run_dir) == [1, 2, 3, 4]
+    assert _checkpoints(run_dir)[-1] == 4
+    _assert_policy_loads(run_dir)
+
+
+def test_intact_checkpoints_verify_and_carry_a_digest_of_every_file(three_checkpoints):
+    from quadteam.ppo import checkpoint
+
+    for step in (1, 2, 3):
+        step_dir = three_checkpoints / "checkpoints" / str(step)
+        assert checkpoint.verify(step_dir) is None
+        recorded = json.loads((step_dir / checkpoint.DIGEST_FILE).read_text())
+        assert set(recorded) == set(checkpoint.digests(step_dir)) and len(recorded) > 3
+
+
+# --- resume with changed flags ---------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--num_envs", "8"], "--num_envs 8 cannot change on --resume .*num_envs=4"),
+        (["--unroll_length", "10"], "--unroll_length 10 cannot change"),
+        (["--policy", "centralized"], "--policy centralized cannot change"),
+        (["--seed", "3"], "--seed 3 cannot change"),
+        (["--env", "payload_mass=10"], "--env cannot change on --resume"),
+        (["--scenario", "curve"], "--scenario cannot change"),
+        (["--hidden", "64,64"], "--hidden cannot change"),
+        (["--config", "gpu"], "--config cannot change"),
+        (["--init-std", "0.3"], "--init-std cannot change"),
+    ],
+)
+def test_resume_refuses_a_change_it_cannot_apply_naming_it(three_checkpoints, flags, message):
+    before = (three_checkpoints / "config.json").read_text()
+    with pytest.raises(SystemExit, match=f"error: {message}"):
+        train_cli.main(["--resume", str(three_checkpoints), *flags, "--no-progress"])
+    assert (three_checkpoints / "config.json").read_text() == before
+
+
+def test_resume_applies_a_safe_change_and_records_it(three_checkpoints, tmp_path, capsys):
+    import shutil
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(three_checkpoints, run_dir)
+    # --num_envs as recorded is no change: accepted.
+    argv = ["--resume", str(run_dir), "--num_iterations", "4", "--learning_rate", "1e-4"]
+    train_cli.main([*argv, "--num_envs", "4", "--no-progress"])
+    assert "resume: learning_rate changes to 0.0001" in capsys.readouterr().out
+    cfg = json.loads((run_dir / "config.json").read_text())["train"]
+    assert cfg["learning_rate"] == 1e-4 and cfg["num_iterations"] == 4
+    rows = runner.read_metrics(run_dir)
+    assert [r["env_steps"] for r in rows] == [20 * i for i in range(1, 5)]
+
+
+# --- messages --------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--learning_rate", "-1e-3"], "learning_rate=-0.001 must be positive"),
+        (["--hidden", "128,abc"], "--hidden '128,abc': expected layer widths"),
+        (["--num_envs", "6", "--unroll_length", "5", "--num_minibatches", "4"],
+         "num_minibatches=4 must divide num_envs x unroll_length = 30"),
+        (["--env", "payload_mass=heavy"], "scene.payload_mass='heavy' must be a finite number"),
+        (["--env", "forward_speed=1"], "command.forward_speed=1 must be a list of 2"),
+        (["--env", "num_agents=2.5"], "scene.num_agents=2.5 must be an integer"),
+        (["--env", "payload_size=4,4"], r"scene.payload_size=\(4, 4\) must be a list of 3"),
+        (["--config", "train"], "--config train: no such config file"),
+    ],
+)  # fmt: skip
+def test_bad_command_lines_end_in_one_line_naming_the_value(tmp_path, argv, message):
+    run_dir = tmp_path / "run"
+    with pytest.raises(SystemExit, match=f"error: {message}"):
+        train_cli.main([*TINY, *argv, "--num_iterations", "1", "--run-dir", str(run_dir)])
+    assert not run_dir.exists()  # refused before the directory is made
+
+
+def test_a_config_toml_with_a_mistyped_value_is_refused_by_name(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[train]\nnum_envs = "four"\n')
+    with pytest.raises(SystemExit, match="error: num_envs='four' must be an integer"):
+        train_cli.main(["--config", str(bad), "--run-dir", str(tmp_path / "run")])
+    bad.write_text("[train\n")
+    with pytest.raises(SystemExit, match=f"error: --config {bad}: not valid TOML"):
+        train_cli.main(["--config", str(bad), "--run-dir", str(tmp_path / "run")])
+
+
+def test_a_broken_config_json_is_named(tmp_path):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "config.json").write_text('{"scenario": {')
+    with pytest.raises(SystemExit, match=r"error: .*config.json is not a usable run config"):
+        train_cli.main(["--resume", str(run_dir)])
+
+
+# --- the reward library ----------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (lambda r, jp: r.vertex_track(jp.zeros((4, 2)), jp.zeros((4, 1)), 1.0), "vertex_track"),
+        (lambda r, jp: r.linear_velocity(jp.zeros((4, 3)), jp.zeros((4, 3)), 1.0),
+         "linear_velocity"),
+        (lambda r, jp: r.height(jp.zeros(4), jp.zeros((4, 1)), 1.0), "height"),
+        (lambda r, jp: r.yaw_align(jp.zeros(4), jp.zeros(4), 1.0), "yaw_align"),
+        (lambda r, jp: r.yaw_rate(jp.zeros(2), jp.zeros(12), 1.0), "yaw_rate"),
+        (lambda r, jp: r.angle_adjust(jp.zeros(()), 1.0), "angle_adjust"),
+        (lambda r, jp: r.slip(jp.zeros((4, 4, 3)), jp.zeros((4, 1))), "slip"),
+        (lambda r, jp: r.foot_clearance(jp.zeros((4, 4)), jp.zeros(4), jp.zeros((4, 4, 3))),
+         "foot_clearance"),
+    ],
+)  # fmt: skip
+def test_reward_terms_refuse_mismatched_shapes_by_name(call, message):
+    import jax.numpy as jp
+
+    from quadteam import rewards
+
+    with pytest.raises(ValueError, match=f"rewards.{message}"):
+        call(rewards, jp)
+
+
+def test_reward_gradients_are_finite_at_zero_error():
+    import jax
+    import jax.numpy as jp
+
+    from quadteam import rewards
+
+    z2, z = jp.zeros((4, 2)), jp.zeros(12)
+    grads = [
+        jax.grad(lambda x: rewards.vertex_track(x, z2, 1.0).sum())(z2),
+        jax.grad(lambda x: rewards.linear_velocity(x, z2, 1.0).sum())(z2),
+        jax.grad(lambda x: rewards.yaw_rate(jp.zeros(()), x, 1.0))(z),
+        jax.grad(lambda x: rewards.angle_adjust(x, 1.0))(z),
+        jax.grad(lambda v: rewards.slip(v, jp.ones((4, 4))))(jp.zeros((4, 4, 3))),
+    ]
+    assert all(bool(jp.all(jp.isfinite(g))) for g in grads)
+    x = jp.array([[3.0, 4.0]] * 4)  # away from zero the norm is the norm
+    assert jp.allclose(rewards.safe_norm(x), 5.0)
+
+
+def test_sigkill_during_a_checkpoint_save_resumes_from_the_previous_one(tmp_path):
+    run_dir = tmp_path / "run"
+    ckpt = run_dir / "checkpoints"
+    proc = _start(*TINY, "--num_iterations", "100000", "--checkpoint_every", "1",
+                  "--keep_checkpoints", "2", "--run-dir", str(run_dir))  # fmt: skip
+
+    def saving() -> bool:  # orbax writes into a temporary directory, then renames it
+        try:
+            return any("tmp" in p.name for p in ckpt.iterdir()) and len(_checkpoints(run_dir)) > 1
+        except FileNotFoundError:
+            return False
+
+    try:
+        _wait_for(saving, proc, timeout=180, poll=0.001)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    finally:
+        proc.kill()
+        proc.communicate()
+    latest = _checkpoints(run_dir)[-1]
+    train_cli.main(["--resume", str(run_dir), "--num_iterations", str(latest + 2), "--no-progress"])
+    assert _iterations(run_dir) == list(range(1, latest + 3))
+    _assert_policy_loads(run_dir)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 import sys
 import time
 import tomllib
@@ -60,7 +61,9 @@ def _flag_type(field: dataclasses.Field):
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--config", default="cpu", help="train/configs/<name>.toml or a path")
+    p.add_argument(
+        "--config", default=None, help="train/configs/<name>.toml or a path (default: cpu)"
+    )
     p.add_argument("--scenario", default=None, help="straight, curve or terrain")
     p.add_argument("--run-dir", type=Path, default=None, help="default runs/<scenario>-<time>")
     p.add_argument("--resume", type=Path, default=None, help="continue this run directory")
@@ -91,11 +94,82 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _read_config(name: str) -> dict:
     path = Path(name) if name.endswith(".toml") else CONFIG_DIR / f"{name}.toml"
-    if not path.exists():
+    if not path.is_file():
         known = ", ".join(sorted(p.stem for p in CONFIG_DIR.glob("*.toml")))
-        raise SystemExit(f"--config {name}: no such config ({known})")
-    with path.open("rb") as f:
-        return tomllib.load(f)
+        raise SystemExit(f"error: --config {name}: no such config file ({known}, or a .toml path)")
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise SystemExit(f"error: --config {path}: not valid TOML: {e}") from None
+
+
+def _hidden(text: str) -> tuple[int, ...]:
+    """'128,256,256' -> (128, 256, 256), or a ValueError naming the flag."""
+    try:
+        return tuple(int(h) for h in text.split(","))
+    except ValueError:
+        raise ValueError(f"--hidden {text!r}: expected layer widths such as 128,256,256") from None
+
+
+_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
+def _attach_negative_numbers(argv: list[str]) -> list[str]:
+    """``--learning_rate -1e-3`` -> ``--learning_rate=-1e-3``.
+
+    argparse reads ``-1e-3`` as an option (its negative-number pattern has no
+    exponent) and reports a missing value; attached, the value reaches the
+    config check, which says what is wrong with it.
+    """
+    out: list[str] = []
+    for tok in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and _NUMBER.match(tok):
+            out[-1] = f"{out[-1]}={tok}"
+        else:
+            out.append(tok)
+    return out
+
+
+# What --resume may change: fields that steer the updates from here on.  The
+# others fix the state a checkpoint holds (its shapes, its key, its
+# statistics) or only act at the start, so a changed value would be ignored
+# or would not fit: resume refuses them by name.
+RESUMABLE = frozenset(
+    {
+        "num_epochs", "num_minibatches", "num_iterations", "discount", "gae_lambda",
+        "learning_rate", "learning_rate_schedule", "desired_kl", "clip_epsilon",
+        "vf_coefficient", "entropy_cost", "max_grad_norm", "reward_scaling",
+        "curriculum_every", "checkpoint_every", "keep_checkpoints", "log_every",
+    }
+)  # fmt: skip
+
+
+def _resume_overrides(args, train_cfg: TrainConfig) -> dict:
+    """The TrainConfig flags given with --resume, checked against what may change."""
+    given = {
+        f.name: getattr(args, f.name)
+        for f in dataclasses.fields(TrainConfig)
+        if f.name != "network" and getattr(args, f.name) is not None
+    }
+    fixed = {
+        "--env": args.env, "--scenario": args.scenario, "--config": args.config,
+        "--hidden": args.hidden, "--init-std": args.init_std,
+    }  # fmt: skip
+    for flag, value in fixed.items():
+        if value:
+            raise ValueError(
+                f"{flag} cannot change on --resume: the run's config.json fixes the scenario "
+                "and the networks; start a new run (--run-dir) to change them"
+            )
+    for name, value in given.items():
+        if name not in RESUMABLE and value != getattr(train_cfg, name):
+            raise ValueError(
+                f"--{name} {value} cannot change on --resume (the run has "
+                f"{name}={getattr(train_cfg, name)!r}: its checkpoint holds state of that "
+                "setting); start a new run to change it"
+            )
+    return given
 
 
 def _time_limit(value):
@@ -119,16 +193,16 @@ def _run(env, cfg: TrainConfig, run_dir: Path, resume: bool, args, time_limit=No
 
 
 def main(argv: list[str] | None = None) -> dict:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser().parse_args(_attach_negative_numbers(argv))
     try:
         if args.resume is not None:
             scenario_cfg, train_cfg = runner.load_config(args.resume)
-            overrides = {
-                f.name: getattr(args, f.name)
-                for f in dataclasses.fields(TrainConfig)
-                if f.name != "network" and getattr(args, f.name) is not None
-            }
+            overrides = _resume_overrides(args, train_cfg)
+            changed = {k: v for k, v in overrides.items() if v != getattr(train_cfg, k)}
             train_cfg = dataclasses.replace(train_cfg, **overrides)
+            for k, v in changed.items():  # config.json records them (runner.save_config)
+                print(f"resume: {k} changes to {v!r}", flush=True)
             if args.backend is not None:  # the physics may change on resume (sim-to-sim)
                 scenario_cfg = dataclasses.replace(
                     scenario_cfg, backend=physics.resolve_backend(args.backend)
@@ -136,7 +210,7 @@ def main(argv: list[str] | None = None) -> dict:
             env = quadteam.make_env(scenario_cfg)
             return _run(env, train_cfg, args.resume, True, args, _time_limit(args.time_limit))
 
-        file_cfg = _read_config(args.config)
+        file_cfg = _read_config(args.config or "cpu")
         scenario = args.scenario or file_cfg.get("scenario", "straight")
         env_overrides = dict(file_cfg.get("env", {}))
         for item in args.env:
@@ -150,7 +224,7 @@ def main(argv: list[str] | None = None) -> dict:
                 fields[f.name] = getattr(args, f.name)
         net = dict(file_cfg.get("network", {}))
         if args.hidden:
-            net["hidden"] = tuple(int(h) for h in args.hidden.split(","))
+            net["hidden"] = _hidden(args.hidden)
         if "hidden" in net:
             net["hidden"] = tuple(net["hidden"])
         if args.init_std is not None:
@@ -185,4 +259,8 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    try:
+        main(sys.argv[1:])
+    except KeyboardInterrupt:  # Ctrl-C before the run owns its directory (building the env)
+        print("interrupted before training started: nothing was written", file=sys.stderr)
+        raise SystemExit(130) from None

@@ -7,17 +7,33 @@ state (of ``mjx.Data`` only what the next step reads, see
 it stopped.  Orbax writes each checkpoint to a temporary directory and
 renames it when complete: a run killed mid-save leaves the previous
 checkpoint as the latest one.
+
+Each checkpoint also carries ``quadteam.sha256.json``: the SHA-256 of every
+file orbax wrote, taken once the save is complete.  Orbax itself does not
+notice a truncated data file (a 194-line tensorstore traceback) or flipped
+bytes (restored silently), so before a resume :func:`set_aside_damaged`
+checks each checkpoint against its digests and moves a damaged one to
+``checkpoints-damaged/`` (kept, not deleted); the run resumes from the newest
+intact one.  A checkpoint without digests (killed between the save and the
+digest, or older than them) is trusted as orbax's own.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+import shutil
 from pathlib import Path
 from typing import Any
 
 import jax
 import orbax.checkpoint as ocp
 
+from quadteam.fileio import atomic_write_text
 from quadteam.ppo.train import TrainState
+
+DIGEST_FILE = "quadteam.sha256.json"
+DAMAGED_DIR = "checkpoints-damaged"
 
 
 class CheckpointError(RuntimeError):
@@ -51,7 +67,65 @@ def save(mgr: ocp.CheckpointManager, env: Any, state: TrainState) -> int:
     step = int(state.iteration)
     mgr.save(step, args=ocp.args.StandardSave(_to_tree(env, state)), force=True)
     mgr.wait_until_finished()
+    step_dir = Path(mgr.directory) / str(step)
+    atomic_write_text(step_dir / DIGEST_FILE, json.dumps(digests(step_dir), indent=0) + "\n")
     return step
+
+
+def digests(step_dir: Path) -> dict[str, str]:
+    """SHA-256 of every file under ``step_dir`` but the digest file, by relative path."""
+    out = {}
+    for path in sorted(Path(step_dir).rglob("*")):
+        if path.is_file() and path.name != DIGEST_FILE:
+            h = hashlib.sha256()
+            with path.open("rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
+            out[str(path.relative_to(step_dir))] = h.hexdigest()
+    return out
+
+
+def verify(step_dir: Path) -> str | None:
+    """What is wrong with checkpoint ``step_dir`` (None: intact, or no digests to check)."""
+    record = Path(step_dir) / DIGEST_FILE
+    if not record.exists():
+        return None
+    try:
+        want = json.loads(record.read_text())
+    except ValueError:
+        return f"{DIGEST_FILE} is unreadable"
+    have = digests(step_dir)
+    for name, digest in want.items():
+        if name not in have:
+            return f"{name} is missing"
+        if have[name] != digest:
+            return f"{name} does not match its SHA-256"
+    return None
+
+
+def set_aside_damaged(directory: Path) -> list[tuple[Path, str]]:
+    """Moves every damaged checkpoint of ``directory`` to ``DAMAGED_DIR`` beside it.
+
+    Returns ``(new path, what is wrong)`` for each, newest last.
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        return []
+    moved = []
+    steps = sorted((p for p in directory.iterdir() if p.is_dir() and p.name.isdigit()),
+                   key=lambda p: int(p.name))  # fmt: skip
+    for step_dir in steps:
+        why = verify(step_dir)
+        if why is None:
+            continue
+        dest_root = directory.parent / DAMAGED_DIR
+        dest_root.mkdir(exist_ok=True)
+        dest, n = dest_root / step_dir.name, 1
+        while dest.exists():
+            dest, n = dest_root / f"{step_dir.name}.{n}", n + 1
+        shutil.move(str(step_dir), str(dest))
+        moved.append((dest, why))
+    return moved
 
 
 def restore(mgr: ocp.CheckpointManager, env: Any, template: TrainState) -> TrainState:

@@ -29,6 +29,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jp
 
+from quadteam.checks import POSITIVE, validate
+
 LAYOUTS = ("decentralized", "centralized", "shared")
 
 
@@ -61,10 +63,9 @@ class NetworkConfig:
     standing still after 2.4 M steps (RESULTS.md, learning runs)."""
 
     def __post_init__(self):
-        if not self.hidden or min(self.hidden) < 1:
-            raise ValueError(f"hidden={self.hidden} needs at least one layer of >= 1 unit")
-        if not self.init_std > 0:
-            raise ValueError(f"init_std={self.init_std} must be positive")
+        validate(self, {"hidden": (lambda h: len(h) > 0 and min(h) >= 1,
+                                   "needs at least one layer of >= 1 unit"),
+                        "init_std": POSITIVE})  # fmt: skip
 
 
 class TeamNetworks:

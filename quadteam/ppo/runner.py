@@ -33,7 +33,7 @@ from tqdm.auto import tqdm
 
 from quadteam.config import ScenarioConfig, from_dict
 from quadteam.env import TeamEnv
-from quadteam.fileio import atomic_savez_compressed, atomic_write_text
+from quadteam.fileio import atomic_savez_compressed, atomic_write_text, remove_stray_temporaries
 from quadteam.ppo import checkpoint
 from quadteam.ppo.train import TrainConfig, TrainState, make_train
 
@@ -92,6 +92,10 @@ def claim(run_dir: Path):
     f.truncate(0)
     f.write(f"{os.getpid()}\n")
     f.flush()
+    # Owned now: what a writer killed mid-write left behind can go (its target is intact).
+    for sub in (run_dir, run_dir / "eval"):
+        if sub.is_dir():
+            remove_stray_temporaries(sub)
     return f
 
 
@@ -184,19 +188,28 @@ def load_config(run_dir: Path) -> tuple[ScenarioConfig, TrainConfig]:
     path = Path(run_dir) / CONFIG_FILE
     if not path.exists():
         raise FileNotFoundError(f"{run_dir} is not a run directory: {CONFIG_FILE} is missing")
-    tree = json.loads(path.read_text())
-    return from_dict(ScenarioConfig, tree["scenario"]), from_dict(TrainConfig, tree["train"])
+    try:
+        tree = json.loads(path.read_text())
+        if not isinstance(tree, dict) or {"scenario", "train"} - set(tree):
+            raise ValueError("it needs a 'scenario' and a 'train' table")
+        return from_dict(ScenarioConfig, tree["scenario"]), from_dict(TrainConfig, tree["train"])
+    except (ValueError, TypeError) as e:  # json.JSONDecodeError is a ValueError
+        raise ValueError(f"{path} is not a usable run config: {e}") from None
 
 
 class MetricWriter:
     """JSONL and TensorBoard, the same numbers in both."""
 
-    def __init__(self, run_dir: Path):
+    def __init__(self, run_dir: Path, purge_step: int | None = None):
+        """``purge_step``: on resume, the first iteration logged again.  JSONL is
+        truncated to the checkpoint (:func:`truncate_metrics`); TensorBoard's
+        files cannot be, so the writer marks the steps from there on as purged
+        and TensorBoard drops the old run's events at those steps."""
         self._jsonl = (run_dir / METRICS_FILE).open("a")
         try:
             from tensorboardX import SummaryWriter
 
-            self._tb = SummaryWriter(str(run_dir / "tb"))
+            self._tb = SummaryWriter(str(run_dir / "tb"), purge_step=purge_step)
         except ImportError:  # TensorBoard logging is optional
             self._tb = None
 
@@ -264,20 +277,26 @@ def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop) -> dict[str,
     # On resume too: config.json records what the run continues with.
     save_config(run_dir, env.config, cfg)
     trainer = make_train(env, cfg)
+    if resume:  # before the manager lists the steps: a damaged one is moved aside
+        for bad, why in checkpoint.set_aside_damaged(run_dir / CHECKPOINT_DIR):
+            print(f"warning: checkpoint {bad.name} is damaged ({why}), moved to {bad}; "
+                  "resuming from the newest intact one", flush=True)  # fmt: skip
     mgr = checkpoint.manager(run_dir / CHECKPOINT_DIR, cfg.keep_checkpoints)
+    try:
+        state = trainer.init(jax.random.PRNGKey(cfg.seed))
+        if resume:
+            state = trainer.shard(checkpoint.restore(mgr, env, state))
+        start = int(state.iteration)
+        if resume:
+            truncate_metrics(run_dir, start)
+        t0 = time.perf_counter()
+        compiled = trainer.iteration.lower(state).compile()
+        compile_s = time.perf_counter() - t0
+    except BaseException:
+        mgr.close()  # an open manager left to the interpreter's exit dies in tracebacks
+        raise
 
-    state = trainer.init(jax.random.PRNGKey(cfg.seed))
-    if resume:
-        state = trainer.shard(checkpoint.restore(mgr, env, state))
-    start = int(state.iteration)
-    if resume:
-        truncate_metrics(run_dir, start)
-
-    t0 = time.perf_counter()
-    compiled = trainer.iteration.lower(state).compile()
-    compile_s = time.perf_counter() - t0
-
-    writer = MetricWriter(run_dir)
+    writer = MetricWriter(run_dir, purge_step=start + 1 if resume else None)
     bar = tqdm(
         total=cfg.num_iterations, initial=start, disable=not progress, unit="it",
         desc=f"{cfg.policy} {env.config.name}", dynamic_ncols=True,

@@ -32,6 +32,7 @@ import optax
 from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from quadteam.checks import NON_NEGATIVE, POSITIVE, between, one_of, require, validate
 from quadteam.ppo import losses
 from quadteam.ppo.networks import (
     LAYOUTS,
@@ -54,6 +55,31 @@ def adapt_learning_rate(lr: jax.Array, approx_kl: jax.Array, desired_kl: float) 
     # degenerate minibatch) is no evidence that the rate is too small.
     lr = jp.where((approx_kl < 0.5 * desired_kl) & (approx_kl > 0.0), lr * 1.5, lr)
     return jp.clip(lr, *LR_BOUNDS)
+
+
+_TRAIN_RULES = {
+    "policy": one_of(LAYOUTS),
+    "num_envs": POSITIVE,
+    "unroll_length": POSITIVE,
+    "num_minibatches": POSITIVE,
+    "num_epochs": POSITIVE,
+    "num_iterations": POSITIVE,
+    "discount": between(0, 1),
+    "gae_lambda": between(0, 1),
+    "learning_rate": POSITIVE,
+    "learning_rate_schedule": one_of(LR_SCHEDULES),
+    "desired_kl": POSITIVE,
+    "clip_epsilon": between(0, 1, open=True),
+    "vf_coefficient": NON_NEGATIVE,
+    "entropy_cost": NON_NEGATIVE,
+    "max_grad_norm": POSITIVE,
+    "reward_scaling": POSITIVE,
+    "curriculum_every": NON_NEGATIVE,
+    "seed": NON_NEGATIVE,
+    "checkpoint_every": POSITIVE,
+    "keep_checkpoints": POSITIVE,
+    "log_every": POSITIVE,
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,31 +145,14 @@ class TrainConfig:
     episodes are shortened; the team still starts standing."""
 
     def __post_init__(self):
-        positive = (
-            "num_envs", "unroll_length", "num_minibatches", "num_epochs", "num_iterations",
-            "learning_rate", "checkpoint_every", "keep_checkpoints", "log_every",
-        )  # fmt: skip
-        for name in positive:
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}={getattr(self, name)} must be positive")
-        if self.policy not in LAYOUTS:
-            raise ValueError(f"policy={self.policy!r} is unknown; choose one of {LAYOUTS}")
-        for name in ("discount", "gae_lambda"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ValueError(f"{name}={getattr(self, name)} must lie in [0, 1]")
-        if not 0 < self.clip_epsilon < 1:
-            raise ValueError(f"clip_epsilon={self.clip_epsilon} must lie in (0, 1)")
-        if self.curriculum_every < 0:
-            raise ValueError(f"curriculum_every={self.curriculum_every} must be >= 0")
-        if self.max_grad_norm <= 0:
-            raise ValueError(f"max_grad_norm={self.max_grad_norm} must be positive")
-        if self.learning_rate_schedule not in LR_SCHEDULES:
-            raise ValueError(
-                f"learning_rate_schedule={self.learning_rate_schedule!r} is unknown; "
-                f"choose one of {LR_SCHEDULES}"
-            )
-        if not self.desired_kl > 0:
-            raise ValueError(f"desired_kl={self.desired_kl} must be positive")
+        validate(self, _TRAIN_RULES)
+        samples = self.num_envs * self.unroll_length
+        require(
+            samples % self.num_minibatches == 0,
+            "num_minibatches",
+            self.num_minibatches,
+            f"must divide num_envs x unroll_length = {samples}",
+        )
 
     @property
     def env_steps_per_iteration(self) -> int:

@@ -92,7 +92,8 @@ class TeamEnv:
             sc.terrain_center[1] - 0.5 * sc.terrain_size[1],
         )
 
-        self._vertices = jp.asarray(scene.vertex_offsets(sc.num_agents, sc.vertex_radius))
+        self._vertices = jp.asarray(sc.vertices)
+        self._critical_radii = jp.asarray(sc.critical_radii)
         self._standing = jp.asarray(scene.STANDING_POSE)
         self._qpos0 = jp.asarray(scene.standing_qpos(self.mj_model, self.index, sc))
         self._data0 = self.physics.make_data()
@@ -366,7 +367,7 @@ class TeamEnv:
                 kin.agent_terrain,
                 t.h0,
                 t.k_h,
-                self.config.scene.vertex_radius,
+                self._critical_radii,
                 t.h_min,
                 t.h_max,
             ),

@@ -44,15 +44,20 @@ STANDING_HEIGHT = 2 * 0.25 * math.cos(0.4) + 0.03
 # Top of the support above the trunk's origin (robot.xml: support at +0.1, 0.1 tall).
 SUPPORT_TOP = 0.2
 NUM_JOINTS = 12
+MIN_AGENTS, MAX_AGENTS = 2, 8
+# Support (robot.xml: two crossed capsules, +-0.15 m plus a 0.05 m radius) reach from the vertex.
+SUPPORT_REACH = 0.2
+LAYOUT_MARGIN = 0.1  # every support ends at least this far inside the payload's edge
+MIN_ROBOT_SPACING = 0.8  # m between neighbouring vertices: a robot's length, legs included
 FOOT_RADIUS = 0.03  # robot.xml foot sphere
 NUM_FEET = 4
 
 
 _SCENE_RULES = {
-    "num_agents": at_least(1),
+    "num_agents": between(MIN_AGENTS, MAX_AGENTS),
     "payload_mass": POSITIVE,
     "payload_size": each(POSITIVE),
-    "vertex_radius": POSITIVE,
+    "vertex_inset": POSITIVE,
     "friction": POSITIVE,
     "restitution_payload": between(0, 1, open=True),
     "restitution_terrain": between(0, 1, open=True),
@@ -77,11 +82,12 @@ class SceneConfig:
     """Payload mass (paper trains with 8 kg, tests 5-30 kg)."""
     payload_size: tuple[float, float, float] = (4.0, 4.0, 0.2)
     """Payload length, width, thickness (paper: 4 m x 4 m x 0.2 m)."""
-    vertex_radius: float = 1.5 * math.sqrt(2.0)
-    """Distance of each robot's vertex from the payload centre; also the
-    critical line's radius r_c (Eq. 3).  Vertices lie on this circle at
-    45 deg + k 360/N, so for N = 4 at (+-1.5, +-1.5): 0.5 m inside the
-    payload's corners."""
+    vertex_inset: float = 0.5
+    """How far inside the payload's edges the robots' vertices lie: they sit on
+    the rectangle ``(length/2 - inset) x (width/2 - inset)``, for N = 4 at its
+    corners, (+-1.5, +-1.5) on the paper's 4 x 4 m payload (see
+    :func:`vertex_offsets`).  Each robot's critical line (Eq. 3) is the circle
+    through its own vertex."""
     friction: float = 0.7
     """Sliding friction, payload-agent and terrain-agent (Section IV-A)."""
     restitution_payload: float = 0.5
@@ -123,6 +129,19 @@ class SceneConfig:
             self.control_dt,
             f"must be a whole multiple of timestep={self.timestep}",
         )
+        check_layout(self.num_agents, self.payload_size, self.vertex_inset)
+
+    @property
+    def vertices(self) -> np.ndarray:
+        """Each robot's vertex p_vi in the payload frame, ``[A, 2]``."""
+        return vertex_offsets(self.num_agents, self.payload_size, self.vertex_inset)
+
+    @property
+    def critical_radii(self) -> np.ndarray:
+        """r_c of Eq. 3 per robot, ``[A]``: its vertex's distance from the payload centre
+        ("a circle with a radius equal to the distance between the center of the
+        payload and a target vertex"); one radius for the paper's square layout."""
+        return np.linalg.norm(self.vertices, axis=-1)
 
     @property
     def n_substeps(self) -> int:
@@ -142,15 +161,59 @@ class SceneConfig:
         return STANDING_HEIGHT + SUPPORT_TOP + 0.5 * self.payload_size[2]
 
 
-def vertex_offsets(num_agents: int, radius: float) -> np.ndarray:
+def vertex_offsets(
+    num_agents: int, payload_size: tuple[float, ...], inset: float = 0.5
+) -> np.ndarray:
     """Vertices p_vi in the payload frame (Eq. 2), shape [A, 2].
 
-    Agent k sits at angle 45 deg + k * 360/N, counter-clockwise; for four
-    agents that is front-left, rear-left, rear-right, front-right:
-    (+r/sqrt2, +r/sqrt2), (-, +), (-, -), (+, -).
+    The vertices lie on the rectangle of half-extents ``(hx, hy) =
+    (length/2 - inset, width/2 - inset)``: agent k where the ray at angle
+    45 deg + k * 360/N meets the unit square's edge, scaled by ``(hx, hy)``.
+    Four agents stand at its corners, front-left, rear-left, rear-right,
+    front-right: ``(+hx, +hy), (-, +), (-, -), (+, -)`` (the paper's
+    (+-1.5, +-1.5) on a 4 x 4 m payload); six at the corners and the middles
+    of two sides' neighbours; any N keeps the order counter-clockwise.
     """
     angles = np.pi / 4 + 2 * np.pi * np.arange(num_agents) / num_agents
-    return radius * np.stack([np.cos(angles), np.sin(angles)], axis=-1)
+    direction = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
+    on_square = direction / np.max(np.abs(direction), axis=-1, keepdims=True)
+    half = np.array([payload_size[0] / 2 - inset, payload_size[1] / 2 - inset])
+    return on_square * half
+
+
+def check_layout(num_agents: int, payload_size: tuple[float, ...], inset: float) -> None:
+    """A ValueError unless every support sits under the payload and robots stand apart.
+
+    Each support (its reach ``SUPPORT_REACH`` from the vertex) must end
+    ``LAYOUT_MARGIN`` inside the payload's edge, and neighbouring vertices
+    must be ``MIN_ROBOT_SPACING`` apart (robots do not collide with each
+    other in this scene, so nothing else would notice two standing in one place).
+    """
+    half = np.array(payload_size[:2]) / 2
+    room = half - inset
+    if np.any(room < 0):
+        raise ValueError(
+            f"vertex_inset={inset} is more than half of the {payload_size[0]} x "
+            f"{payload_size[1]} m payload"
+        )
+    vertices = vertex_offsets(num_agents, payload_size, inset)
+    reach = np.abs(vertices) + SUPPORT_REACH + LAYOUT_MARGIN
+    if np.any(reach > half + 1e-9):
+        i = int(np.argmax(np.max(reach - half, axis=-1)))
+        x, y = vertices[i]
+        raise ValueError(
+            f"vertex_inset={inset}: robot {i}'s support at ({x:.2f}, {y:.2f}) does not sit "
+            f"{LAYOUT_MARGIN} m inside the {payload_size[0]} x {payload_size[1]} m payload "
+            f"(its support reaches {SUPPORT_REACH} m); raise vertex_inset to at least "
+            f"{SUPPORT_REACH + LAYOUT_MARGIN}"
+        )
+    gaps = np.linalg.norm(vertices - np.roll(vertices, 1, axis=0), axis=-1)
+    if num_agents > 1 and gaps.min() < MIN_ROBOT_SPACING:
+        raise ValueError(
+            f"num_agents={num_agents} on a {payload_size[0]} x {payload_size[1]} m payload "
+            f"(vertex_inset={inset}) puts robots {gaps.min():.2f} m apart; they need "
+            f"{MIN_ROBOT_SPACING} m: fewer robots, a larger payload or a smaller inset"
+        )
 
 
 def contact_restitution(zeta: float) -> float:
@@ -239,7 +302,7 @@ def build_spec(cfg: SceneConfig, flat: bool = False) -> mujoco.MjSpec:
     )
 
     xml = ROBOT_XML.read_text()
-    vertices = vertex_offsets(cfg.num_agents, cfg.vertex_radius)
+    vertices = cfg.vertices
     for i, (x, y) in enumerate(vertices):
         robot = mujoco.MjSpec.from_string(xml)
         for geom in robot.geoms:
@@ -360,7 +423,7 @@ def scene_index(model: mujoco.MjModel, num_agents: int) -> SceneIndex:
 def standing_qpos(model: mujoco.MjModel, index: SceneIndex, cfg: SceneConfig) -> np.ndarray:
     """qpos of the team standing on flat ground with the payload on top, [nq]."""
     qpos = np.array(model.qpos0)
-    vertices = vertex_offsets(cfg.num_agents, cfg.vertex_radius)
+    vertices = cfg.vertices
     for i in range(index.num_agents):
         qpos[index.root_qpos[i]] = [*vertices[i], STANDING_HEIGHT, 1, 0, 0, 0]
         qpos[index.joint_qpos[i]] = STANDING_POSE

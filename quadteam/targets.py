@@ -71,7 +71,7 @@ def height_targets(
     terrain_height: jp.ndarray,
     h0: float,
     k_h: float,
-    critical_radius: float,
+    critical_radius: float | jp.ndarray,
     h_min: float,
     h_max: float,
 ) -> jp.ndarray:
@@ -87,7 +87,8 @@ def height_targets(
       payload_xy: ``[2]`` payload centre.
       terrain_height: ``[A]`` h_tr, terrain height beneath each agent.
       h0, k_h, critical_radius, h_min, h_max: Eq. 3's constants (metres, and
-        metres per metre for ``k_h``).
+        metres per metre for ``k_h``); ``critical_radius`` may be ``[A]``, one
+        per agent (each agent's circle through its own vertex).
 
     Returns:
       ``[A]`` target trunk heights (world z).

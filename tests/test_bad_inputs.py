@@ -25,7 +25,7 @@ OUT_OF_RANGE = {
     "scene.num_agents": 0,
     "scene.payload_mass": 0.0,
     "scene.payload_size": (4.0, 0.0, 0.2),
-    "scene.vertex_radius": -1.0,
+    "scene.vertex_inset": 0.0,
     "scene.friction": 0.0,
     "scene.restitution_payload": 1.0,
     "scene.restitution_terrain": 0.0,

@@ -219,3 +219,38 @@ def test_flat_scenario_stands_on_a_plane_and_agrees_with_mujoco_c(rough_mjx):
     assert bool(jp.all(jp.isfinite(state.obs))) and float(state.done) == 0.0
     bodies = np.concatenate([idx.root_qpos[:, :3].ravel(), idx.payload_qpos[:3]])
     assert np.abs(np.asarray(state.data.qpos)[bodies] - data.qpos[bodies]).max() < 0.02
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"num_agents": 3},
+        {"num_agents": 6},
+        {"payload_size": (3.0, 2.0, 0.2)},
+    ],
+    ids=["3 robots", "6 robots", "3x2 m payload"],
+)
+def test_other_teams_and_payloads_keep_the_contract_and_stand(overrides):
+    """Zero actions on flat ground, MuJoCo C: the whole episode with nobody
+    falling and the payload resting still, then the truncation."""
+    env = quadteam.make_env("straight", backend="mujoco", **overrides)
+    n = env.num_agents
+    assert env.observation_size == observations.observation_size(n)
+    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 2), jp.zeros(2, jp.int32))
+    assert state.obs.shape == (2, n, env.observation_size)
+    np.testing.assert_allclose(
+        state.data.qpos[0][env.index.root_qpos[:, :2]], env.config.scene.vertices, atol=1e-6
+    )
+    zero = jp.zeros((2, n, 12))
+    z0 = np.asarray(state.data.qpos[:, env.index.payload_qpos[2]])
+    for t in range(env.config.episode_length):
+        state = step(state, zero)
+        if t < env.config.episode_length - 1:
+            assert not bool(jp.any(state.done)), f"episode ended early at step {t}"
+            assert bool(jp.all(jp.isfinite(state.obs)))
+            z = np.asarray(state.data.qpos[:, env.index.payload_qpos[2]])
+            assert np.abs(z - z0).max() < 0.03, (t, z - z0)
+            xy = np.asarray(state.data.qpos[:, env.index.payload_qpos[:2]])
+    assert np.abs(xy).max() < 0.05  # the payload stayed where it was put
+    np.testing.assert_array_equal(state.metrics["event/truncation"], 1.0)

@@ -41,7 +41,7 @@ def test_agents_stand_under_their_vertices(built):
     model, index = built
     qpos = scene.standing_qpos(model, index, CFG)
     np.testing.assert_allclose(
-        qpos[index.root_qpos[:, :2]], scene.vertex_offsets(4, CFG.vertex_radius)
+        qpos[index.root_qpos[:, :2]], scene.vertex_offsets(4, CFG.payload_size, CFG.vertex_inset)
     )
     assert model.nu == 48 and index.actuators.shape == (4, 12)
 
@@ -153,3 +153,43 @@ def test_bad_scene_config_names_the_field(field, value):
 def test_other_team_sizes_build():
     model, index = scene.build_model(scene.SceneConfig(num_agents=3, payload_mass=5.0))
     assert model.nu == 36 and index.root_qpos.shape == (3, 7)
+
+
+@pytest.mark.parametrize(
+    "num_agents, size, want",
+    [
+        (4, (4.0, 4.0), [[1.5, 1.5], [-1.5, 1.5], [-1.5, -1.5], [1.5, -1.5]]),
+        (4, (3.0, 2.0), [[1.0, 0.5], [-1.0, 0.5], [-1.0, -0.5], [1.0, -0.5]]),
+        (2, (4.0, 4.0), [[1.5, 1.5], [-1.5, -1.5]]),
+    ],
+)
+def test_vertices_sit_on_the_inset_rectangle(num_agents, size, want):
+    got = scene.vertex_offsets(num_agents, (*size, 0.2), 0.5)
+    np.testing.assert_allclose(got, want, atol=1e-12)
+
+
+@pytest.mark.parametrize("num_agents", [3, 5, 6, 8])
+def test_any_team_size_stands_under_the_payload_counter_clockwise(num_agents):
+    cfg = scene.SceneConfig(num_agents=num_agents)
+    v = cfg.vertices
+    half = np.array(cfg.payload_size[:2]) / 2
+    assert np.all(np.abs(v) + scene.SUPPORT_REACH + scene.LAYOUT_MARGIN <= half + 1e-9)
+    angles = np.unwrap(np.arctan2(v[:, 1], v[:, 0]))
+    assert np.all(np.diff(angles) > 0)  # counter-clockwise, one robot per direction
+    if num_agents % 2 == 0:  # antipodal pairs: the supports' centroid is the payload's
+        np.testing.assert_allclose(v.mean(axis=0), 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "fields, message",
+    [
+        ({"num_agents": 9}, r"num_agents=9 must lie in \[2, 8\]"),
+        ({"num_agents": 1}, "num_agents=1 must lie"),
+        ({"vertex_inset": 0.2}, "robot 0's support at .* does not sit 0.1 m inside"),
+        ({"vertex_inset": 2.5}, "vertex_inset=2.5 is more than half"),
+        ({"num_agents": 8, "payload_size": (3.0, 2.0, 0.2)}, "puts robots 0.50 m apart"),
+    ],
+)
+def test_a_layout_off_the_payload_or_crowded_is_refused(fields, message):
+    with pytest.raises(ValueError, match=message):
+        scene.SceneConfig(**fields)

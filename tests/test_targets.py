@@ -6,11 +6,11 @@ import numpy as np
 
 from quadteam import scene, targets
 
-OFFSETS = jp.asarray(scene.vertex_offsets(4, 1.5 * np.sqrt(2)))
+OFFSETS = jp.asarray(scene.vertex_offsets(4, (4.0, 4.0, 0.2), 0.5))
 
 
 def test_vertex_offsets_are_the_four_corners_inset():
-    # 45, 135, 225, 315 deg on a circle of radius 1.5 sqrt2: (+-1.5, +-1.5).
+    # The corners of the 4 x 4 m payload, 0.5 m inside: (+-1.5, +-1.5).
     np.testing.assert_allclose(
         OFFSETS, [[1.5, 1.5], [-1.5, 1.5], [-1.5, -1.5], [1.5, -1.5]], atol=1e-6
     )

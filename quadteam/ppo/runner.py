@@ -192,9 +192,30 @@ def load_config(run_dir: Path) -> tuple[ScenarioConfig, TrainConfig]:
         tree = json.loads(path.read_text())
         if not isinstance(tree, dict) or {"scenario", "train"} - set(tree):
             raise ValueError("it needs a 'scenario' and a 'train' table")
+        _upgrade(tree)
         return from_dict(ScenarioConfig, tree["scenario"]), from_dict(TrainConfig, tree["train"])
     except (ValueError, TypeError) as e:  # json.JSONDecodeError is a ValueError
         raise ValueError(f"{path} is not a usable run config: {e}") from None
+
+
+def _upgrade(tree: dict) -> None:
+    """Reads a config.json written before a field was renamed, in place.
+
+    ``scene.vertex_radius`` (vertices on a circle at 45 deg + k 90 deg, four
+    robots only) became ``scene.vertex_inset`` (vertices on a rectangle inset
+    from the payload's edges): the same layout for four robots on a square
+    payload, which is what every such run had.
+    """
+    scene = tree["scenario"].get("scene", {})
+    if isinstance(scene, dict) and "vertex_radius" in scene:
+        radius = scene.pop("vertex_radius")
+        size = scene.get("payload_size", [4.0, 4.0, 0.2])
+        if scene.get("num_agents", 4) != 4 or size[0] != size[1]:
+            raise ValueError(
+                "scene.vertex_radius is from an older layout that only four robots on a "
+                "square payload can be read from"
+            )
+        scene["vertex_inset"] = size[0] / 2 - radius / math.sqrt(2.0)
 
 
 class MetricWriter:

@@ -152,9 +152,7 @@ class TeamEnv:
         if level is None:
             level = self.config.terrain.initial_level
         data, info, obs = self._fresh(rng, jp.asarray(level, jp.int32))
-        metrics = {f"reward/{n}": jp.zeros(()) for n in rewards.TERM_NAMES}
-        metrics.update({f"event/{n}": jp.zeros(()) for n in _EVENTS})
-        metrics.update({n: jp.zeros(()) for n in _PROGRESS})
+        metrics = {n: jp.zeros(()) for n in METRIC_NAMES}
         return State(data, obs, jp.zeros(()), jp.zeros(()), metrics, info)
 
     def _fresh(self, rng: jax.Array, level: jax.Array) -> tuple[mjx.Data, dict, jax.Array]:
@@ -263,6 +261,7 @@ class TeamEnv:
         obs = jp.where(finite, obs, 0.0)
         metrics = {k: jp.where(finite, v, 0.0) for k, v in metrics.items()}
         metrics["event/nan"] = events["nan"]
+        _check_metric_names(metrics)  # at trace time: free
 
         state = State(data, obs, reward, done, metrics, info)
         return self._auto_reset(state)
@@ -444,14 +443,44 @@ class TeamEnv:
         return observations.assemble(blocks, payload)
 
 
-_EVENTS = ("fall", "payload_drop", "payload_tilt", "nan", "truncation")
-_PROGRESS = (
-    "payload/forward_speed",
-    "payload/yaw_rate",
-    "episode/distance",
-    "episode/commanded_distance",
-    "terrain/level",
+# --- The metrics of every step: one table --------------------------------
+#
+# ``state.metrics`` holds exactly these keys (reset starts them at 0, step
+# checks at trace time that it computed every one and no other); the
+# trainer averages ``reward/*`` and ``payload/*`` over samples and sums
+# ``event/*`` over the iteration.
+
+EVENTS = {
+    "fall": "a trunk below termination.min_trunk_height above its terrain, or "
+    "tilted more than termination.max_trunk_tilt",
+    "payload_drop": "the payload's centre termination.max_payload_drop below its rest height",
+    "payload_tilt": "the payload tilted more than termination.max_payload_tilt",
+    "nan": "a non-finite physics state (the step's reward and observation are zeroed)",
+    "truncation": "episode_length steps reached",
+}
+"""``event/<name>``: 1.0 on the step it happens (every event but truncation ends
+the episode as a termination)."""
+PROGRESS = {
+    "payload/forward_speed": "the payload's velocity along its own x axis (m/s)",
+    "payload/yaw_rate": "the payload's world yaw rate (rad/s)",
+    "episode/distance": "the payload's planar distance from the spawn (m)",
+    "episode/commanded_distance": "command speed x elapsed time: where it should be (m)",
+    "terrain/level": "the terrain level under the team",
+}
+METRIC_NAMES = (
+    *(f"reward/{n}" for n in rewards.TERM_NAMES),
+    *(f"event/{n}" for n in EVENTS),
+    *PROGRESS,
 )
+"""Every key of ``state.metrics`` (``reward/<term>`` is the weighted term)."""
+
+
+def _check_metric_names(metrics: dict) -> None:
+    if set(metrics) != set(METRIC_NAMES):
+        raise AssertionError(
+            f"step computed metrics {sorted(set(metrics) ^ set(METRIC_NAMES))} that are "
+            "not (or not all) in env.METRIC_NAMES: update the table"
+        )
 
 
 def make_env(scenario: str | ScenarioConfig = "straight", **overrides: Any) -> TeamEnv:

@@ -29,7 +29,7 @@ from quadteam.checks import (
     validate,
 )
 from quadteam.physics import BACKENDS
-from quadteam.rewards import Sharpness, Weights
+from quadteam.rewards import AGGREGATIONS, Sharpness, Weights
 from quadteam.scene import STANDING_HEIGHT, SceneConfig
 from quadteam.terrain import TerrainConfig
 
@@ -122,6 +122,11 @@ class ScenarioConfig:
     """Control steps per episode before truncation (Section IV-A: 400)."""
     action_scale: float = 0.5
     """Desired joint position = standing pose + action_scale * action (rad)."""
+    reward_aggregation: str = "team_mean"
+    """How a per-agent exp term becomes the team's: ``team_mean`` (the mean of
+    the agents' exp terms, in [0, 1] for any team size) or ``stacked`` (one exp
+    of the norm of all agents' errors stacked, the paper's matrix notation read
+    literally); see :mod:`quadteam.rewards`."""
     backend: str = "auto"
     """Physics: ``mjx`` (MuJoCo MJX, jitted), ``mujoco`` (MuJoCo C on every CPU
     core) or ``auto`` (``mujoco`` on a CPU, ``mjx`` on an accelerator); see
@@ -134,6 +139,7 @@ class ScenarioConfig:
                 "episode_length": at_least(1),
                 "action_scale": POSITIVE,
                 "backend": one_of(BACKENDS),
+                "reward_aggregation": one_of(AGGREGATIONS),
             },
         )
         require(

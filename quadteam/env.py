@@ -373,7 +373,7 @@ class TeamEnv:
         }
 
     def _reward_terms(self, kin: readings.Readings, info: dict, tgt: dict):
-        return rewards.reward_terms(
+        inputs = rewards.RewardInputs(
             vertex_target=tgt["vertex"],
             agent_xy=kin.agent_pos[:, :2],
             velocity_target=tgt["velocity"],
@@ -391,8 +391,9 @@ class TeamEnv:
             foot_velocity=kin.foot_vel,
             foot_contact=kin.foot_contact,
             agent_pitch=kin.agent_euler[:, 1],
-            sharpness=self.config.sharpness,
         )
+        cfg = self.config
+        return rewards.reward_terms(inputs, cfg.weights, cfg.sharpness, cfg.reward_aggregation)
 
     def _events(self, kin: readings.Readings) -> dict[str, jax.Array]:
         """Early-termination events, each 0.0 or 1.0."""

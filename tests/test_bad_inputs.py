@@ -22,6 +22,7 @@ OUT_OF_RANGE = {
     "episode_length": 0,
     "action_scale": 0.0,
     "backend": "gpu",
+    "reward_aggregation": "sum",
     "scene.num_agents": 0,
     "scene.payload_mass": 0.0,
     "scene.payload_size": (4.0, 0.0, 0.2),

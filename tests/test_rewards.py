@@ -95,14 +95,65 @@ def _inputs(rng, num_agents=4, history=12):
     )
 
 
+ALL_ON = rewards.Weights(**{n: 1.0 for n in rewards.TERM_NAMES})
+
+
 def test_reward_terms_jit_equals_eager():
-    inputs = _inputs(np.random.default_rng(0))
+    inputs = rewards.RewardInputs(**_inputs(np.random.default_rng(0)))
     sharp = rewards.Sharpness()
-    eager = rewards.reward_terms(**inputs, sharpness=sharp)
-    jitted = jax.jit(lambda kw: rewards.reward_terms(**kw, sharpness=sharp))(inputs)
+    eager = rewards.reward_terms(inputs, ALL_ON, sharp)
+    jitted = jax.jit(lambda x: rewards.reward_terms(x, ALL_ON, sharp))(inputs)
     assert set(eager) == set(rewards.TERM_NAMES)
     for name in eager:
         np.testing.assert_allclose(jitted[name], eager[name], rtol=1e-5, err_msg=name)
+
+
+def test_registry_terms_are_the_library_functions():
+    x = rewards.RewardInputs(**_inputs(np.random.default_rng(3)))
+    s = rewards.Sharpness()
+    terms = rewards.reward_terms(x, ALL_ON, s)
+    want = {
+        "vertex_track": rewards.team_mean(
+            rewards.vertex_track(x.vertex_target, x.agent_xy, s.vertex_track)
+        ),
+        "yaw_align": rewards.team_mean(rewards.yaw_align(x.payload_yaw, x.agent_yaw, s.yaw_align)),
+        "yaw_rate": rewards.yaw_rate(x.yaw_rate_target, x.yaw_rate_history, s.yaw_rate),
+        "height": rewards.team_mean(rewards.height(x.height_target, x.agent_height, s.height)),
+        "slip": rewards.slip(x.foot_velocity, x.foot_contact),
+    }
+    for name, value in want.items():
+        np.testing.assert_allclose(terms[name], value, rtol=1e-6, err_msg=name)
+
+
+def test_a_term_of_weight_zero_is_not_computed():
+    x = rewards.RewardInputs(**_inputs(np.random.default_rng(4)))
+    only = rewards.Weights(linear_velocity=0.15)
+    jaxpr = str(jax.make_jaxpr(lambda x: rewards.reward_terms(x, only, rewards.Sharpness()))(x))
+    full = str(jax.make_jaxpr(lambda x: rewards.reward_terms(x, ALL_ON, rewards.Sharpness()))(x))
+    assert jaxpr.count("exp") == 1 and full.count("exp") == 6
+    terms = rewards.reward_terms(x, only, rewards.Sharpness())
+    assert float(terms["vertex_track"]) == 0.0 and float(terms["linear_velocity"]) > 0
+
+
+def test_stacked_aggregation_is_one_exp_of_the_stacked_norm():
+    x = rewards.RewardInputs(**_inputs(np.random.default_rng(5)))
+    s = rewards.Sharpness()
+    terms = rewards.reward_terms(x, ALL_ON, s, aggregation="stacked")
+    err = np.linalg.norm(np.asarray(x.vertex_target - x.agent_xy), axis=-1)
+    np.testing.assert_allclose(
+        terms["vertex_track"], np.exp(-s.vertex_track * np.linalg.norm(err)), rtol=1e-5
+    )
+    # Team-level terms (one error for the team) read the same either way.
+    mean = rewards.reward_terms(x, ALL_ON, s)
+    np.testing.assert_allclose(terms["yaw_rate"], mean["yaw_rate"], rtol=1e-6)
+    with pytest.raises(ValueError, match="aggregation='sum'"):
+        rewards.reward_terms(x, ALL_ON, s, aggregation="sum")
+
+
+def test_weights_and_sharpness_follow_the_registry():
+    assert [f.name for f in dataclasses.fields(rewards.Weights)] == list(rewards.TERM_NAMES)
+    assert [f.name for f in dataclasses.fields(rewards.Sharpness)] == list(rewards.EXP_TERMS)
+    assert rewards.Sharpness().height == 10.0 and rewards.Weights().torque == 0.0
 
 
 @pytest.mark.parametrize(
@@ -122,26 +173,36 @@ def test_vmap_over_agents_equals_loop(fn, argnames):
     np.testing.assert_allclose(mapped, fn(a, b, 1.5), rtol=1e-6)
 
 
+# Appendix B, read as the rewards module's docstring says.
+PAPER = {
+    "straight": dict(vertex_track=0.05, linear_velocity=0.15, yaw_align=0.02,
+                     angle_adjust=0.01, height=0.05, torque=5e-7),
+    "curve": dict(vertex_track=0.04, linear_velocity=0.15, yaw_align=0.05, yaw_rate=0.045,
+                  height=0.06, torque=5e-7),
+}  # fmt: skip
+PAPER["terrain"] = {**PAPER["straight"], "foot_clearance": 0.04, "slip": 0.005,
+                    "irregular_pitch": 0.1}  # fmt: skip
+
+
 def test_combine_is_the_weighted_sum():
     terms = {n: jp.array(float(i + 1)) for i, n in enumerate(rewards.TERM_NAMES)}
     # r_s: 0.05*1 + 0.15*2 + 0.02*3 + 0.01*5 + 0.05*6 + 5e-7*7 (vertex, lin, yaw align,
     # angle adjust, height, torque = terms 1, 2, 3, 5, 6, 7).
     expected = 0.05 + 0.30 + 0.06 + 0.05 + 0.30 + 3.5e-6
-    np.testing.assert_allclose(rewards.r_s(terms), expected, rtol=1e-6)
+    np.testing.assert_allclose(
+        rewards.combine(terms, rewards.Weights(**PAPER["straight"])), expected, rtol=1e-6
+    )
     # r_c: 0.04*1 + 0.15*2 + 0.05*3 + 0.045*4 + 0.06*6 + 5e-7*7.
     np.testing.assert_allclose(
-        rewards.r_c(terms), 0.04 + 0.30 + 0.15 + 0.18 + 0.36 + 3.5e-6, rtol=1e-6
+        rewards.combine(terms, rewards.Weights(**PAPER["curve"])),
+        0.04 + 0.30 + 0.15 + 0.18 + 0.36 + 3.5e-6,
+        rtol=1e-6,
     )
-    # r_t: 0.04*8 + 0.005*9 + 0.1*10.
-    np.testing.assert_allclose(rewards.r_t(terms), 0.32 + 0.045 + 1.0, rtol=1e-6)
 
 
-@pytest.mark.parametrize(
-    "scenario, weights",
-    [("straight", rewards.STRAIGHT), ("curve", rewards.CURVE), ("terrain", rewards.TERRAIN)],
-)
-def test_scenario_files_hold_the_paper_weights(scenario, weights):
-    assert load_scenario(scenario).weights == weights
+@pytest.mark.parametrize("scenario", sorted(PAPER))
+def test_scenario_files_hold_the_paper_weights(scenario):
+    assert load_scenario(scenario).weights == rewards.Weights(**PAPER[scenario])
     with (SCENARIO_DIR / f"{scenario}.toml").open("rb") as f:
         written = tomllib.load(f)["weights"]
     assert set(written) <= {f.name for f in dataclasses.fields(rewards.Weights)}

@@ -185,7 +185,7 @@ def _measure_pool(env: TeamEnv, batch: int, steps: int, repeats: int) -> dict:
 
 def measure_training(
     env: TeamEnv,
-    policy: str,
+    layout: str,
     num_envs: int,
     unroll_length: int,
     num_minibatches: int = 4,
@@ -197,7 +197,7 @@ def measure_training(
     from quadteam.ppo.train import TrainConfig, make_train
 
     cfg = TrainConfig(
-        policy=policy, num_envs=num_envs, unroll_length=unroll_length,
+        layout=layout, num_envs=num_envs, unroll_length=unroll_length,
         num_minibatches=num_minibatches, num_iterations=iterations,
         network=NetworkConfig(hidden=hidden),
     )  # fmt: skip
@@ -216,7 +216,7 @@ def measure_training(
     per_iteration = (time.perf_counter() - t0) / iterations
     return {
         "backend": env.backend,
-        "policy": policy,
+        "layout": layout,
         "num_envs": num_envs,
         "unroll_length": unroll_length,
         "compile_iteration_s": compile_s,
@@ -289,23 +289,24 @@ def _training_rows(
 ) -> None:
     """Appends one row per layout and brax's PPO to ``rows``, calling ``save`` after each."""
     from quadteam.brax_compat import measure_brax_ppo
+    from quadteam.ppo.networks import LAYOUTS
 
     print(
         f"{'training':>15} {env.backend:>8} {'compile s':>9} {'s/iteration':>11} "
         f"{'env steps/s':>12} {'in physics':>10}"
     )
-    for policy in ("decentralized", "centralized", "shared"):
-        r = measure_training(env, policy, num_envs, unroll, num_minibatches=minibatches)
+    for layout in LAYOUTS:
+        r = measure_training(env, layout, num_envs, unroll, num_minibatches=minibatches)
         rows.append(r)
         save()
         share = f"{r['physics_fraction']:>10.0%}" if "physics_fraction" in r else ""
         print(
-            f"{policy:>15} {'':>8} {r['compile_iteration_s']:>9.1f} {r['iteration_s']:>11.3f} "
+            f"{layout:>15} {'':>8} {r['compile_iteration_s']:>9.1f} {r['iteration_s']:>11.3f} "
             f"{r['env_steps_per_s']:>12.0f} {share}",
             flush=True,
         )
     b = measure_brax_ppo(env, num_envs, unroll, num_minibatches=minibatches, iterations=12)
-    b["policy"] = "brax stock PPO (one agent, 48 actions)"
+    b["layout"] = "brax stock PPO (one agent, 48 actions)"
     b["backend"] = env.backend
     rows.append(b)
     save()

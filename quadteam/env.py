@@ -37,7 +37,17 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from quadteam import observations, physics, readings, rewards, scene, spatial, targets, terrain
+from quadteam import (
+    curriculum,
+    observations,
+    physics,
+    readings,
+    rewards,
+    scene,
+    spatial,
+    targets,
+    terrain,
+)
 from quadteam.config import ScenarioConfig, load_scenario
 
 
@@ -71,6 +81,7 @@ class TeamEnv:
         )
         num_levels, num_variants = self.terrain_heights.shape[:2]
         self.num_levels = num_levels
+        self.curriculum = curriculum.Curriculum.from_terrain(config.terrain, num_levels)
         self._heights = jp.asarray(self.terrain_heights)
         # Flat-only scenarios (straight, curve) stand on a plane: fewer contacts
         # than a heightfield and no per-environment gather of terrain per step.
@@ -300,17 +311,12 @@ class TeamEnv:
 
     def _level_after(self, state: State) -> jax.Array:
         """Terrain level of the episode that follows ``state``'s."""
-        t = self.config.terrain
-        if t.curriculum == "adaptive":
-            return terrain.adaptive_level(
-                state.info["level"],
-                state.metrics["episode/distance"],
-                state.metrics["episode/commanded_distance"],
-                self.num_levels,
-                t.promote_fraction,
-                t.demote_fraction,
-            )
-        return state.info["next_level"]
+        return self.curriculum.level_after(
+            state.info["level"],
+            state.info["next_level"],
+            state.metrics["episode/distance"],
+            state.metrics["episode/commanded_distance"],
+        )
 
     # --- checkpoints --------------------------------------------------------
 

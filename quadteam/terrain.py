@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jp
 import numpy as np
 
 from quadteam.checks import NON_NEGATIVE, POSITIVE, at_least, between, one_of, require, validate
+from quadteam.curriculum import RULES
 
-CURRICULA = ("fixed", "adaptive")
+CURRICULA = RULES  # quadteam/curriculum.py holds both rules
 
 
 _TERRAIN_RULES = {
@@ -191,23 +191,3 @@ def height_at(
     upper = z00 + fx * (z11 - z01) + fy * (z01 - z00)  # triangle (0,0) (1,1) (0,1)
     lower = z00 + fx * (z10 - z00) + fy * (z11 - z10)  # triangle (0,0) (1,0) (1,1)
     return jp.where(fy > fx, upper, lower)
-
-
-def adaptive_level(
-    level: jax.Array,
-    distance: jax.Array,
-    commanded_distance: jax.Array,
-    num_levels: int,
-    promote_fraction: float,
-    demote_fraction: float,
-) -> jax.Array:
-    """The next level of an environment whose episode just ended (legged_gym's rule).
-
-    Promote when the team covered at least ``promote_fraction`` of the
-    commanded distance, demote when it covered less than ``demote_fraction``;
-    levels stay in ``[0, num_levels - 1]``.  All arguments ``[...]``.
-    """
-    up = distance >= promote_fraction * commanded_distance
-    down = distance < demote_fraction * commanded_distance
-    step = jp.where(up, 1, jp.where(down, -1, 0))
-    return jp.clip(level + step, 0, num_levels - 1).astype(level.dtype)

@@ -64,7 +64,7 @@ OUT_OF_RANGE = {
     "termination.max_payload_tilt": 0.0,
     **{f"sharpness.{f.name}": -1.0 for f in dataclasses.fields(ScenarioConfig().sharpness)},
     # trainer
-    "policy": "ring",
+    "layout": "ring",
     "num_envs": 0,
     "unroll_length": 0,
     "num_minibatches": 3,  # does not divide 4096 x 25

@@ -348,7 +348,8 @@ def test_intact_checkpoints_verify_and_carry_a_digest_of_every_file(three_checkp
     [
         (["--num_envs", "8"], "--num_envs 8 cannot change on --resume .*num_envs=4"),
         (["--unroll_length", "10"], "--unroll_length 10 cannot change"),
-        (["--policy", "centralized"], "--policy centralized cannot change"),
+        (["--layout", "centralized"], "--layout centralized cannot change"),
+        (["--policy", "centralized"], "--layout centralized cannot change"),
         (["--seed", "3"], "--seed 3 cannot change"),
         (["--env", "payload_mass=10"], "--env cannot change on --resume"),
         (["--scenario", "curve"], "--scenario cannot change"),

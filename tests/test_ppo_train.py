@@ -96,7 +96,7 @@ def test_trainer_raises_the_return_of_a_small_task(layout):
     An iteration covers half an episode, so four-iteration means are compared.
     """
     env = PointTeam()
-    rewards, state = _returns(env, dataclasses.replace(SMALL, policy=layout), 40)
+    rewards, state = _returns(env, dataclasses.replace(SMALL, layout=layout), 40)
     assert np.all(np.isfinite(rewards))
     assert rewards[-4:].mean() - rewards[:4].mean() > 0.3, rewards
     assert int(state.iteration) == 40
@@ -112,7 +112,7 @@ def test_decentralized_trees_differ_after_training():
 
 @pytest.mark.parametrize(
     "field, value",
-    [("num_envs", 0), ("policy", "mixed"), ("discount", 1.5), ("clip_epsilon", 0.0),
+    [("num_envs", 0), ("layout", "mixed"), ("discount", 1.5), ("clip_epsilon", 0.0),
      ("learning_rate", -1.0), ("curriculum_every", -1), ("learning_rate_schedule", "cosine"),
      ("desired_kl", 0.0)],
 )  # fmt: skip

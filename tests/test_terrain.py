@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from quadteam import scene, terrain
+from quadteam import curriculum, scene, terrain
 
 SHAPE = (41, 61)
 RES = 0.1
@@ -103,5 +103,23 @@ def test_adaptive_level_promotes_and_demotes():
     distance = jp.array([4.0, 4.0, 3.0, 1.0, 4.0])
     commanded = jp.full(5, 4.0)
     # >= 80 % promotes (capped at the top level 10), < 50 % demotes, else stays.
-    out = terrain.adaptive_level(level, distance, commanded, 11, 0.8, 0.5)
+    out = curriculum.adaptive_level(level, distance, commanded, 11, 0.8, 0.5)
     np.testing.assert_array_equal(out, [1, 4, 3, 2, 10])
+
+
+def test_the_fixed_rule_climbs_one_level_per_period_and_stops_at_the_top():
+    c = curriculum.Curriculum("fixed", num_levels=4, initial_level=1)
+    assert c.is_scheduled(200) and not c.is_scheduled(0)
+    assert not curriculum.Curriculum("adaptive", num_levels=4).is_scheduled(200)
+    assert not curriculum.Curriculum("fixed", num_levels=1).is_scheduled(200)
+    levels = [int(c.scheduled_level(jp.asarray(i), 200)) for i in (0, 199, 200, 400, 5000)]
+    assert levels == [1, 1, 2, 3, 3]
+
+
+def test_level_after_follows_the_rule():
+    level, asked = jp.array([2, 2]), jp.array([3, 3])
+    dist, cmd = jp.array([4.0, 0.1]), jp.array([4.0, 4.0])
+    fixed = curriculum.Curriculum("fixed", num_levels=5)
+    np.testing.assert_array_equal(fixed.level_after(level, asked, dist, cmd), [3, 3])
+    adaptive = curriculum.Curriculum("adaptive", num_levels=5)
+    np.testing.assert_array_equal(adaptive.level_after(level, asked, dist, cmd), [3, 1])

@@ -1,7 +1,7 @@
 """Train a team: ``python -m train.train --config cpu [--field value ...]``.
 
 Every field of :class:`quadteam.ppo.train.TrainConfig` is a flag
-(``--num_envs 64``, ``--policy centralized``); scenario fields are set with
+(``--num_envs 64``, ``--layout centralized``); scenario fields are set with
 ``--env NAME=VALUE`` (``--env payload_mass=10 --env forward_speed=0.5,1.0``).
 A config file (``train/configs/<name>.toml``) gives the starting values, and
 may set ``time_limit_s`` (``--time-limit`` overrides it).
@@ -89,7 +89,18 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(
             f"--{f.name}", type=_flag_type(f), default=None, help=f"(TrainConfig.{f.name})"
         )
+    p.add_argument(
+        "--policy", dest="layout", action=_Renamed, default=None, help="old name of --layout"
+    )
     return p
+
+
+class _Renamed(argparse.Action):
+    """An old flag name that still works and says the new one."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"note: {option_string} is now --{self.dest}", file=sys.stderr, flush=True)
+        setattr(namespace, self.dest, values)
 
 
 def _read_config(name: str) -> dict:
@@ -219,6 +230,9 @@ def main(argv: list[str] | None = None) -> dict:
             name, value = item.split("=", 1)
             env_overrides[name.strip()] = _parse_value(value.strip())
         fields = dict(file_cfg.get("train", {}))
+        if "policy" in fields and "layout" not in fields:
+            print("note: [train] policy is now layout", file=sys.stderr, flush=True)
+            fields["layout"] = fields.pop("policy")
         for f in dataclasses.fields(TrainConfig):
             if f.name != "network" and getattr(args, f.name) is not None:
                 fields[f.name] = getattr(args, f.name)
@@ -242,7 +256,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     run_dir = (
         args.run_dir
-        or Path("runs") / f"{scenario}-{train_cfg.policy}-{time.strftime('%Y%m%d-%H%M%S')}"
+        or Path("runs") / f"{scenario}-{train_cfg.layout}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
     print(f"run directory: {run_dir} (physics: {env.backend})", flush=True)
     if time_limit is not None:

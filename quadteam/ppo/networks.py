@@ -31,7 +31,42 @@ import jax.numpy as jp
 
 from quadteam.checks import POSITIVE, validate
 
-LAYOUTS = ("decentralized", "centralized", "shared")
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """How networks map onto the agents: three switches, one code path.
+
+    A new layout is one row of :data:`LAYOUT_REGISTRY`; nothing else branches
+    on a layout's name.
+    """
+
+    name: str
+    doc: str
+    per_agent_trees: bool = False
+    """One policy and one value tree per agent, stacked on a leading axis
+    ``A`` and ``vmap``ped (each clipped by its own gradient norm)."""
+    joint: bool = False
+    """One network for the team: reads observation row 0 (the canonical team
+    order), outputs every agent's actions; one learner (one value, one ratio)."""
+    agent_id: bool = False
+    """The agent's one-hot index is appended to its observation."""
+
+    def num_learners(self, num_agents: int) -> int:
+        """``G``: values and PPO ratios per environment."""
+        return 1 if self.joint else num_agents
+
+
+LAYOUT_REGISTRY: dict[str, Layout] = {
+    layout.name: layout
+    for layout in (
+        Layout("decentralized", "the paper's method: a policy and a value per agent",
+               per_agent_trees=True),
+        Layout("centralized", "the paper's baseline: one network, 196 in, 48 out", joint=True),
+        Layout("shared", "one tree for every agent, its one-hot index appended (JaxMARL / "
+               "Mava parameter sharing)", agent_id=True),
+    )
+}  # fmt: skip
+LAYOUTS = tuple(LAYOUT_REGISTRY)
 
 
 class MLP(nn.Module):
@@ -78,24 +113,24 @@ class TeamNetworks:
     def __init__(
         self, layout: str, num_agents: int, obs_size: int, action_size: int, cfg: NetworkConfig
     ):
-        if layout not in LAYOUTS:
-            raise ValueError(f"policy={layout!r} is unknown; choose one of {', '.join(LAYOUTS)}")
-        self.layout = layout
+        if layout not in LAYOUT_REGISTRY:
+            raise ValueError(f"layout={layout!r} is unknown; choose one of {', '.join(LAYOUTS)}")
+        self.layout = LAYOUT_REGISTRY[layout]
         self.num_agents = num_agents
         self.obs_size = obs_size
         self.action_size = action_size
         self.cfg = cfg
-        self.num_groups = 1 if layout == "centralized" else num_agents
-        out = action_size * (num_agents if layout == "centralized" else 1)
+        self.num_groups = self.layout.num_learners(num_agents)
+        out = action_size * (num_agents if self.layout.joint else 1)
         self._policy = MLP(cfg.hidden, out, out_scale=0.01)
         self._value = MLP(cfg.hidden, 1, out_scale=1.0)
-        self._in_size = obs_size + (num_agents if layout == "shared" else 0)
+        self._in_size = obs_size + (num_agents if self.layout.agent_id else 0)
         self._out = out
 
     # --- parameters ---------------------------------------------------------
 
     def init(self, key: jax.Array) -> dict:
-        if self.layout == "decentralized":
+        if self.layout.per_agent_trees:
             return jax.vmap(self._init_one)(jax.random.split(key, self.num_agents))
         return self._init_one(key)
 
@@ -112,15 +147,15 @@ class TeamNetworks:
 
     def _inputs(self, obs: jax.Array) -> jax.Array:
         """Observation ``[..., A, O]`` -> network input ``[..., A, I]`` or ``[..., I]``."""
-        if self.layout == "centralized":
+        if self.layout.joint:
             return obs[..., 0, :]
-        if self.layout == "shared":
+        if self.layout.agent_id:
             eye = jp.broadcast_to(jp.eye(self.num_agents), (*obs.shape[:-1], self.num_agents))
             return jp.concatenate([obs, eye], axis=-1)
         return obs
 
     def _apply(self, module: nn.Module, params: dict, x: jax.Array) -> jax.Array:
-        if self.layout == "decentralized":
+        if self.layout.per_agent_trees:
             # The agent axis of params meets the agent axis (-2) of x.
             return jax.vmap(module.apply, in_axes=(0, x.ndim - 2), out_axes=x.ndim - 2)(params, x)
         return module.apply(params, x)
@@ -129,8 +164,8 @@ class TeamNetworks:
         """Gaussian mean and std, each ``[..., A, action_size]``."""
         p = params["policy"]
         mean = self._apply(self._policy, p["mlp"], self._inputs(obs))
-        log_std = p["log_std"]  # [A, out] (decentralized) or [out]
-        if self.layout == "centralized":
+        log_std = p["log_std"]  # [A, out] (per-agent trees) or [out]
+        if self.layout.joint:
             shape = (*mean.shape[:-1], self.num_agents, self.action_size)
             mean = mean.reshape(shape)
             log_std = log_std.reshape(self.num_agents, self.action_size)
@@ -139,11 +174,11 @@ class TeamNetworks:
     def value(self, params: dict, obs: jax.Array) -> jax.Array:
         """State value of each learner, ``[..., G]``."""
         out = self._apply(self._value, params["value"]["mlp"], self._inputs(obs))
-        return out if self.layout == "centralized" else out[..., 0]  # [..., 1] or [..., A]
+        return out if self.layout.joint else out[..., 0]  # [..., 1] or [..., A]
 
     def group(self, per_agent: jax.Array) -> jax.Array:
         """Per-agent values ``[..., A]`` -> per-learner ``[..., G]`` (sums for centralized)."""
-        if self.layout == "centralized":
+        if self.layout.joint:
             return jp.sum(per_agent, axis=-1, keepdims=True)
         return per_agent
 

@@ -201,11 +201,16 @@ def load_config(run_dir: Path) -> tuple[ScenarioConfig, TrainConfig]:
 def _upgrade(tree: dict) -> None:
     """Reads a config.json written before a field was renamed, in place.
 
+    ``train.policy`` became ``train.layout`` (it names a network layout).
+
     ``scene.vertex_radius`` (vertices on a circle at 45 deg + k 90 deg, four
     robots only) became ``scene.vertex_inset`` (vertices on a rectangle inset
     from the payload's edges): the same layout for four robots on a square
     payload, which is what every such run had.
     """
+    train = tree["train"]
+    if isinstance(train, dict) and "policy" in train and "layout" not in train:
+        train["layout"] = train.pop("policy")  # TrainConfig.policy was renamed layout
     scene = tree["scenario"].get("scene", {})
     if isinstance(scene, dict) and "vertex_radius" in scene:
         radius = scene.pop("vertex_radius")
@@ -320,7 +325,7 @@ def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop) -> dict[str,
     writer = MetricWriter(run_dir, purge_step=start + 1 if resume else None)
     bar = tqdm(
         total=cfg.num_iterations, initial=start, disable=not progress, unit="it",
-        desc=f"{cfg.policy} {env.config.name}", dynamic_ncols=True,
+        desc=f"{cfg.layout} {env.config.name}", dynamic_ncols=True,
     )  # fmt: skip
     last: dict[str, Any] = {}
     window_start, window_steps = time.perf_counter(), 0

@@ -35,6 +35,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from quadteam.checks import NON_NEGATIVE, POSITIVE, between, one_of, require, validate
 from quadteam.ppo import losses
 from quadteam.ppo.networks import (
+    LAYOUT_REGISTRY,
     LAYOUTS,
     NetworkConfig,
     TeamNetworks,
@@ -58,7 +59,7 @@ def adapt_learning_rate(lr: jax.Array, approx_kl: jax.Array, desired_kl: float) 
 
 
 _TRAIN_RULES = {
-    "policy": one_of(LAYOUTS),
+    "layout": one_of(LAYOUTS),
     "num_envs": POSITIVE,
     "unroll_length": POSITIVE,
     "num_minibatches": POSITIVE,
@@ -86,8 +87,10 @@ _TRAIN_RULES = {
 class TrainConfig:
     """How PPO learns.  Defaults are Table I where the paper gives a value."""
 
-    policy: str = "decentralized"
-    """Network layout: decentralized (paper), centralized (baseline) or shared."""
+    layout: str = "decentralized"
+    """How networks map onto agents: decentralized (paper), centralized
+    (baseline) or shared; see :data:`quadteam.ppo.networks.LAYOUT_REGISTRY`.
+    (Named ``policy`` before; ``--policy`` still works, with a notice.)"""
     num_envs: int = 4096
     """Environments stepped in parallel (each holds a team of four)."""
     unroll_length: int = 25
@@ -174,7 +177,7 @@ class TrainState:
 
 def make_networks(env: Any, cfg: TrainConfig) -> TeamNetworks:
     return TeamNetworks(
-        cfg.policy, env.num_agents, env.observation_size, env.action_size, cfg.network
+        cfg.layout, env.num_agents, env.observation_size, env.action_size, cfg.network
     )
 
 
@@ -238,13 +241,11 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         )
     batch_sharding = NamedSharding(mesh, PartitionSpec("batch"))
     replicated = NamedSharding(mesh, PartitionSpec())
-    per_agent_clip = cfg.policy == "decentralized"
+    per_agent_clip = LAYOUT_REGISTRY[cfg.layout].per_agent_trees
     num_levels = getattr(env, "num_levels", 1)
-    fixed_curriculum = (
-        num_levels > 1
-        and cfg.curriculum_every > 0
-        and getattr(env.config.terrain, "curriculum", "fixed") == "fixed"
-    )
+    schedule = getattr(env, "curriculum", None)  # an env without terrain levels has none
+    if schedule is not None and not schedule.is_scheduled(cfg.curriculum_every):
+        schedule = None
 
     def shard(state: TrainState) -> TrainState:
         def put(x, sharding):
@@ -331,9 +332,8 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
     def iteration(state: TrainState) -> tuple[TrainState, dict]:
         key, key_roll, key_sgd = jax.random.split(state.key, 3)
         env_state = state.env_state
-        if fixed_curriculum:
-            start = env.config.terrain.initial_level
-            level = jp.minimum(start + state.iteration // cfg.curriculum_every, num_levels - 1)
+        if schedule is not None:  # the fixed curriculum: a level per iteration
+            level = schedule.scheduled_level(state.iteration, cfg.curriculum_every)
             env_state = jax.vmap(env.set_level, in_axes=(0, None))(env_state, level)
         stats = state.normalizer
         prep = preprocessor(stats, cfg.normalize_observations)

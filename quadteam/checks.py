@@ -30,6 +30,10 @@ import typing
 from collections.abc import Callable, Mapping
 from typing import Any
 
+import numpy as np
+
+_BOOLS = (bool, np.bool_)  # a bool is an int to Python, never to a config
+
 Rule = tuple[Callable[[Any], bool], str]
 """A predicate on a field's value and what the value must be when it fails."""
 
@@ -75,13 +79,13 @@ def require(ok: bool, name: str, value: Any, why: str) -> None:
 def fits(typ, value) -> bool:
     """Whether ``value`` is of the annotation ``typ`` (others: not checked)."""
     if typ is bool:
-        return isinstance(value, bool | _np_bool())
-    if typ is int:  # bool is an int to Python, never to a config
-        return isinstance(value, numbers.Integral) and not isinstance(value, bool | _np_bool())
+        return isinstance(value, _BOOLS)
+    if typ is int:
+        return isinstance(value, numbers.Integral) and not isinstance(value, _BOOLS)
     if typ is float:
         return (
             isinstance(value, numbers.Real)
-            and not isinstance(value, bool | _np_bool())
+            and not isinstance(value, _BOOLS)
             and math.isfinite(value)
         )
     if typ is str:
@@ -127,9 +131,3 @@ def validate(obj, rules: Mapping[str, Rule] | None = None) -> None:
     for name, (ok, why) in (rules or {}).items():
         value = getattr(obj, name)
         require(bool(ok(value)), name, value, why)
-
-
-def _np_bool():
-    import numpy as np
-
-    return np.bool_

@@ -43,6 +43,16 @@ def _start(*args) -> subprocess.Popen:
     )  # fmt: skip
 
 
+def _sigkill(proc: subprocess.Popen) -> None:
+    """SIGKILL now (no handler runs), then reap the process and its pipes."""
+    try:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    finally:
+        proc.kill()
+        proc.communicate()
+
+
 def _wait_for(cond, proc: subprocess.Popen, timeout: float = 120.0, poll: float = 0.02):
     end = time.monotonic() + timeout
     while not cond():
@@ -151,11 +161,8 @@ def test_second_writer_is_refused_then_kill_and_resume_has_no_duplicate_rows(tmp
         # Killed between checkpoints: metrics.jsonl holds rows past the latest one.
         _wait_for(lambda: _checkpoints(run_dir) and max(_iterations(run_dir) or [0]) >= 45, proc)
         time.sleep(random.Random(1).uniform(0, 0.3))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
     finally:
-        proc.kill()
-        proc.communicate()
+        _sigkill(proc)
     latest = _checkpoints(run_dir)[-1]
     before = _iterations(run_dir)
     assert max(before) > latest, (before, latest)
@@ -482,11 +489,8 @@ def test_sigkill_during_a_checkpoint_save_resumes_from_the_previous_one(tmp_path
 
     try:
         _wait_for(saving, proc, timeout=180, poll=0.001)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
     finally:
-        proc.kill()
-        proc.communicate()
+        _sigkill(proc)
     latest = _checkpoints(run_dir)[-1]
     train_cli.main(["--resume", str(run_dir), "--num_iterations", str(latest + 2), "--no-progress"])
     assert _iterations(run_dir) == list(range(1, latest + 3))

@@ -100,6 +100,53 @@ def test_a_new_run_refuses_to_overwrite_an_old_one(runs):
         train_cli.main([*ARGS, "--num_iterations", "1", "--run-dir", str(whole)])
 
 
+def test_fine_tuning_starts_from_the_given_policy(runs, tmp_path):
+    """--init-from: the new run's policy starts as the old one's (on MuJoCo C,
+    whichever physics trained it), recorded in init_from.json."""
+    whole, _ = runs
+    tuned = tmp_path / "tuned"
+    args = [*ARGS, "--backend", "mujoco", "--num_iterations", "1", "--learning_rate", "1e-12"]
+    train_cli.main([*args, "--init-from", str(whole), "--run-dir", str(tuned)])
+    with np.load(whole / "policy.npz") as src, np.load(tuned / "policy.npz") as new:
+        for k in src.files:
+            if k.startswith("policy/"):  # moved by 1e-12 per Adam step at most
+                np.testing.assert_allclose(new[k], src[k], atol=1e-8, err_msg=k)
+        # the statistics continue: one more iteration's samples on top
+        assert float(new["normalizer/count"]) > float(src["normalizer/count"])
+    info = json.loads((tuned / runner.INIT_FILE).read_text())
+    assert info["policy"] == str((whole / "policy.npz").resolve())
+    assert info["source_env_steps"] == runner.read_metrics(whole)[-1]["env_steps"]
+    assert info["reset_std"] is None
+    # A fresh run of the same seed does not start there.
+    fresh = tmp_path / "fresh"
+    train_cli.main([*args, "--run-dir", str(fresh)])
+    with np.load(whole / "policy.npz") as src, np.load(fresh / "policy.npz") as new:
+        key = "policy/['mlp']['params']['Dense_0']['kernel']"
+        assert not np.allclose(new[key], src[key], atol=1e-3)
+
+    reset = tmp_path / "reset"
+    train_cli.main([*args, "--init-from", str(whole / "policy.npz"), "--init-std", "0.3",
+                    "--run-dir", str(reset)])  # fmt: skip
+    with np.load(reset / "policy.npz") as f:
+        np.testing.assert_allclose(np.exp(f["policy/['log_std']"]), 0.3, rtol=1e-5)
+
+
+def test_fine_tuning_refusals_are_named(runs, tmp_path):
+    whole, _ = runs
+    args = [*ARGS, "--backend", "mujoco", "--num_iterations", "1"]
+    with pytest.raises(SystemExit, match="is missing"):
+        train_cli.main([*args, "--init-from", str(tmp_path), "--run-dir", str(tmp_path / "a")])
+    assert not (tmp_path / "a").exists()  # refused before the run directory was made
+    with pytest.raises(SystemExit, match="does not fit this network"):
+        train_cli.main([*args, "--hidden", "16,16", "--init-from", str(whole),
+                        "--run-dir", str(tmp_path / "b")])  # fmt: skip
+    with pytest.raises(SystemExit, match="--init-from cannot change on --resume"):
+        train_cli.main(["--resume", str(whole), "--init-from", str(whole)])
+    with pytest.raises(SystemExit, match="init_std"):
+        train_cli.main([*args, "--init-from", str(whole), "--init-std", "nan",
+                        "--run-dir", str(tmp_path / "c")])  # fmt: skip
+
+
 def test_bad_command_line_values_are_named(tmp_path):
     with pytest.raises(SystemExit, match="time_limit_s"):
         train_cli.main(["--time-limit", "-1", "--no-progress"])

@@ -67,6 +67,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default=None, help="straight, curve or terrain")
     p.add_argument("--run-dir", type=Path, default=None, help="default runs/<scenario>-<time>")
     p.add_argument("--resume", type=Path, default=None, help="continue this run directory")
+    p.add_argument(
+        "--init-from", type=Path, default=None, metavar="RUN_DIR|POLICY.npz",
+        help="fine-tune: start the policy and observation statistics from another run's "
+        "policy.npz (same network); the value network, optimizer and environments start "
+        "fresh.  With --init-std the loaded policy's std is reset to that value",
+    )  # fmt: skip
     p.add_argument("--env", action="append", default=[], metavar="NAME=VALUE")
     p.add_argument(
         "--backend", choices=physics.BACKENDS, default=None,
@@ -165,7 +171,7 @@ def _resume_overrides(args, train_cfg: TrainConfig) -> dict:
     }
     fixed = {
         "--env": args.env, "--scenario": args.scenario, "--config": args.config,
-        "--hidden": args.hidden, "--init-std": args.init_std,
+        "--hidden": args.hidden, "--init-std": args.init_std, "--init-from": args.init_from,
     }  # fmt: skip
     for flag, value in fixed.items():
         if value:
@@ -190,13 +196,16 @@ def _time_limit(value):
     return value
 
 
-def _run(env, cfg: TrainConfig, run_dir: Path, resume: bool, args, time_limit=None) -> dict:
+def _run(env, cfg, run_dir: Path, resume: bool, args, time_limit=None, init=None) -> dict:
     try:
         return runner.train(
             env, cfg, run_dir, resume=resume, progress=not args.no_progress,
-            time_limit_s=time_limit,
+            time_limit_s=time_limit, init_from=init,
         )  # fmt: skip
-    except (FileExistsError, CheckpointError, runner.TrainingDiverged, runner.RunDirInUse) as e:
+    except (
+        FileExistsError, CheckpointError, runner.TrainingDiverged,
+        runner.RunDirInUse, runner.WarmStartMismatch,
+    ) as e:  # fmt: skip
         raise SystemExit(f"error: {e}") from None
     except runner.TrainingInterrupted as e:
         print(str(e), file=sys.stderr, flush=True)
@@ -251,6 +260,9 @@ def main(argv: list[str] | None = None) -> dict:
         # Recorded resolved in config.json: the run says which physics trained it.
         env_overrides["backend"] = physics.resolve_backend(backend or "auto")
         env = quadteam.make_env(load_scenario(scenario, **env_overrides))
+        init = None
+        if args.init_from is not None:
+            init = runner.WarmStart.of(args.init_from, reset_std=args.init_std)
     except (ValueError, TypeError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
 
@@ -259,9 +271,11 @@ def main(argv: list[str] | None = None) -> dict:
         or Path("runs") / f"{scenario}-{train_cfg.layout}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
     print(f"run directory: {run_dir} (physics: {env.backend})", flush=True)
+    if args.init_from is not None:
+        print(f"fine-tuning from {args.init_from}", flush=True)
     if time_limit is not None:
         print(f"time limit: {time_limit:.0f} s of training (compilation excluded)", flush=True)
-    last = _run(env, train_cfg, run_dir, False, args, time_limit)
+    last = _run(env, train_cfg, run_dir, False, args, time_limit, init)
     print(
         f"done: {last.get('iteration')} iterations, {last.get('env_steps')} env steps, "
         f"return {last.get('episode/return', float('nan')):.3f}, "

@@ -7,6 +7,8 @@ A run directory holds::
     tb/                the same metrics for TensorBoard
     checkpoints/       orbax checkpoints of the whole training state
     policy.npz         the final policy trees and observation statistics
+    init_from.json     a fine-tuned run only: the policy.npz it started from (path,
+                       SHA-256, that run's env steps, the std reset if any)
     .lock              flock'd by the training that owns the directory
 
 One training at a time owns a directory (:func:`claim`); a fresh run refuses
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import fcntl
+import hashlib
 import json
 import math
 import os
@@ -42,6 +45,7 @@ METRICS_FILE = "metrics.jsonl"
 POLICY_FILE = "policy.npz"
 LOCK_FILE = ".lock"
 CHECKPOINT_DIR = "checkpoints"
+INIT_FILE = "init_from.json"
 
 
 class TrainingDiverged(RuntimeError):
@@ -50,6 +54,78 @@ class TrainingDiverged(RuntimeError):
 
 class RunDirInUse(RuntimeError):
     """Another process is training into the same run directory."""
+
+
+class WarmStartMismatch(ValueError):
+    """The policy to start from does not fit this run's networks."""
+
+
+@dataclasses.dataclass(frozen=True)
+class WarmStart:
+    """Start a new run from another run's policy (fine-tuning).
+
+    The policy trees and observation statistics come from ``path``'s
+    ``policy.npz``; the value network, the optimizer (Adam's moments, the
+    adaptive rate back at ``TrainConfig.learning_rate``), the RNG and the
+    environments start fresh, as in brax's ``restore_params`` and rsl_rl's
+    ``load_run``.  ``reset_std`` sets every action std of the loaded policy
+    (exploration for the new task); None keeps the learned one.
+    """
+
+    path: Path  # the policy.npz file
+    reset_std: float | None = None
+
+    @classmethod
+    def of(cls, source: str | os.PathLike, reset_std: float | None = None) -> WarmStart:
+        """``source``: a run directory (its policy.npz) or a .npz file."""
+        path = Path(source)
+        if path.is_dir():
+            path = path / POLICY_FILE
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"--init-from {source}: {path} is missing (a run directory with a "
+                f"{POLICY_FILE}, or such a file)"
+            )
+        if reset_std is not None and not (math.isfinite(reset_std) and reset_std > 0):
+            raise ValueError(f"reset_std={reset_std!r} must be a finite number > 0")
+        return cls(path=path.resolve(), reset_std=reset_std)
+
+    def apply(self, state: TrainState) -> TrainState:
+        """``state`` (fresh from ``Trainer.init``) with the loaded policy and statistics."""
+        try:
+            params, stats = load_policy(self.path, state.params)
+        except ValueError as e:
+            raise WarmStartMismatch(
+                f"--init-from {self.path}: {e} (the run it came from had other network "
+                "widths, layout, team size or observations)"
+            ) from None
+        stats = jax.tree.map(lambda new, old: np.asarray(new, old.dtype), stats, state.normalizer)
+        if jax.tree.map(np.shape, stats) != jax.tree.map(np.shape, state.normalizer):
+            raise WarmStartMismatch(f"--init-from {self.path}: observation statistics differ")
+        policy = params["policy"]
+        if self.reset_std is not None:
+            log_std = policy["log_std"]
+            policy = {**policy, "log_std": np.full(log_std.shape, math.log(self.reset_std),
+                                                  log_std.dtype)}  # fmt: skip
+        params = jax.tree.map(
+            lambda new, old: np.asarray(new, old.dtype), {**params, "policy": policy}, state.params
+        )
+        return state.replace(params=params, normalizer=stats)
+
+    def record(self, run_dir: Path) -> None:
+        source_steps = None
+        try:
+            rows = read_metrics(self.path.parent)
+            source_steps = rows[-1].get("env_steps") if rows else None
+        except (OSError, ValueError):
+            pass
+        info = {
+            "policy": str(self.path),
+            "sha256": hashlib.sha256(self.path.read_bytes()).hexdigest(),
+            "source_env_steps": source_steps,
+            "reset_std": self.reset_std,
+        }
+        atomic_write_text(run_dir / INIT_FILE, json.dumps(info, indent=2) + "\n")
 
 
 class TrainingInterrupted(RuntimeError):
@@ -270,6 +346,7 @@ def train(
     resume: bool = False,
     progress: bool = True,
     time_limit_s: float | None = None,
+    init_from: WarmStart | None = None,
 ) -> dict[str, Any]:
     """Trains to ``cfg.num_iterations``; returns the last logged metrics.
 
@@ -280,13 +357,17 @@ def train(
     and the policy written as at a normal end.  SIGINT and SIGTERM do the same
     at the end of the current iteration and then raise
     :class:`TrainingInterrupted`.  The directory is claimed (:func:`claim`)
-    before anything is compiled or written.
+    before anything is compiled or written.  ``init_from`` starts a new run
+    from another run's policy (:class:`WarmStart`); a resumed run has it in
+    its checkpoints.
     """
+    if resume and init_from is not None:
+        raise ValueError("init_from starts a new run; a resumed run continues its checkpoint")
     run_dir = Path(run_dir)
     lock = claim(run_dir)
     try:
         with _StopOnSignal() as stop:
-            last = _train(env, cfg, run_dir, resume, progress, time_limit_s, stop)
+            last = _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from)
     finally:
         lock.close()  # releases the flock
     if stop.signum is not None:
@@ -294,7 +375,7 @@ def train(
     return last
 
 
-def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop) -> dict[str, Any]:
+def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from) -> dict[str, Any]:
     if not resume and (found := _holds_a_run(run_dir)):
         raise FileExistsError(
             f"{run_dir} already holds a run ({found}); pass --resume to continue it "
@@ -312,6 +393,9 @@ def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop) -> dict[str,
         state = trainer.init(jax.random.PRNGKey(cfg.seed))
         if resume:
             state = trainer.shard(checkpoint.restore(mgr, env, state))
+        elif init_from is not None:
+            state = trainer.shard(init_from.apply(state))
+            init_from.record(run_dir)
         start = int(state.iteration)
         if resume:
             truncate_metrics(run_dir, start)
@@ -408,10 +492,14 @@ def export_policy(run_dir: Path, state: TrainState) -> Path:
 
 
 def load_policy(run_dir: Path, template_params: dict) -> tuple[dict, Any]:
-    """Reads :func:`export_policy`'s file back onto ``template_params``'s structure."""
+    """Reads :func:`export_policy`'s file back onto ``template_params``'s structure.
+
+    ``run_dir``: a run directory (its policy.npz) or the .npz file itself.
+    """
     from quadteam.ppo.normalizer import RunningStats
 
-    path = Path(run_dir) / POLICY_FILE
+    path = Path(run_dir)
+    path = path if path.suffix == ".npz" else path / POLICY_FILE
     if not path.exists():
         raise FileNotFoundError(f"{path} is missing: train the run to its end first")
     with np.load(path) as f:

@@ -81,6 +81,7 @@ OUT_OF_RANGE = {
     "max_grad_norm": 0.0,
     "reward_scaling": 0.0,
     "curriculum_every": -1,
+    "value_warmup_iterations": -1,
     "seed": -1,
     "checkpoint_every": 0,
     "keep_checkpoints": 0,

@@ -153,6 +153,32 @@ def test_fixed_learning_rate_stays():
     np.testing.assert_allclose(float(state.opt_state.hyperparams["learning_rate"]), 3e-3)
 
 
+@pytest.mark.parametrize("layout", ["decentralized", "centralized"])
+def test_value_warmup_moves_only_the_critic(layout):
+    """During the warm-up the policy and the adaptive rate hold still while the
+    value network learns; after it the policy moves."""
+    cfg = dataclasses.replace(
+        SMALL, layout=layout, value_warmup_iterations=2, learning_rate_schedule="adaptive",
+        desired_kl=10.0,
+    )  # fmt: skip
+    trainer = make_train(PointTeam(), cfg)
+    state = trainer.init(jax.random.PRNGKey(0))
+    policy0 = jax.tree.map(np.asarray, state.params["policy"])
+    value0 = jax.tree.map(np.asarray, state.params["value"])
+    for _ in range(2):
+        state, metrics = trainer.iteration(state)
+        jax.tree.map(np.testing.assert_array_equal, state.params["policy"], policy0)
+        np.testing.assert_allclose(float(state.opt_state.hyperparams["learning_rate"]), 3e-3)
+    moved = jax.tree.map(lambda a, b: float(np.abs(np.asarray(a) - b).max()),
+                         state.params["value"], value0)  # fmt: skip
+    assert max(jax.tree.leaves(moved)) > 1e-4
+    state, _ = trainer.iteration(state)
+    moved = jax.tree.map(lambda a, b: float(np.abs(np.asarray(a) - b).max()),
+                         state.params["policy"], policy0)  # fmt: skip
+    assert max(jax.tree.leaves(moved)) > 1e-4
+    assert float(state.opt_state.hyperparams["learning_rate"]) > 3e-3  # KL far under 10
+
+
 def test_minibatches_must_divide_the_batch():
     with pytest.raises(ValueError, match="num_minibatches"):
         make_train(PointTeam(), dataclasses.replace(SMALL, num_envs=3, unroll_length=3))

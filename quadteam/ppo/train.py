@@ -76,6 +76,7 @@ _TRAIN_RULES = {
     "max_grad_norm": POSITIVE,
     "reward_scaling": POSITIVE,
     "curriculum_every": NON_NEGATIVE,
+    "value_warmup_iterations": NON_NEGATIVE,
     "seed": NON_NEGATIVE,
     "checkpoint_every": POSITIVE,
     "keep_checkpoints": POSITIVE,
@@ -132,6 +133,12 @@ class TrainConfig:
     curriculum_every: int = 200
     """Iterations per zScale level under the fixed curriculum (Section III-C:
     200); 0 keeps the initial level.  Ignored by the adaptive curriculum."""
+    value_warmup_iterations: int = 0
+    """Iterations at the start in which only the value network learns: the
+    policy's gradients are zeroed and the adaptive rate holds still.  For a
+    fine-tuned run (``--init-from``), whose new critic would otherwise steer
+    the loaded policy with advantages from a random value function (the first
+    update of a fine-tuned run moved the policy by an approximate KL of 0.87)."""
     seed: int = 0
     """Seed of parameters, environments and sampling."""
     checkpoint_every: int = 50
@@ -295,13 +302,16 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         )
         return losses.ppo_loss(x, cfg.clip_epsilon, cfg.vf_coefficient, cfg.entropy_cost)
 
-    def sgd_step(carry, batch):
+    def sgd_step(carry, batch, warming):
         params, opt_state, stats = carry
         grads, metrics = jax.grad(loss_fn, has_aux=True)(params, stats, batch)
+        if cfg.value_warmup_iterations:  # the policy holds still while the critic fits
+            keep = jp.logical_not(warming).astype(jp.float32)
+            grads = {**grads, "policy": jax.tree.map(lambda g: g * keep, grads["policy"])}
         if adaptive_lr:  # from the KL of the policy that acted to the current one
-            lr = adapt_learning_rate(
-                opt_state.hyperparams["learning_rate"], metrics["loss/approx_kl"], cfg.desired_kl
-            )
+            old = opt_state.hyperparams["learning_rate"]
+            lr = adapt_learning_rate(old, metrics["loss/approx_kl"], cfg.desired_kl)
+            lr = jp.where(warming, old, lr)
             hyper = {**opt_state.hyperparams, "learning_rate": lr}
             opt_state = opt_state._replace(hyperparams=hyper)
         grads, norm = clip_grads(grads, cfg.max_grad_norm, per_agent_clip)
@@ -311,7 +321,7 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         metrics["optimizer/learning_rate"] = opt_state.hyperparams["learning_rate"]
         return (params, opt_state, stats), metrics
 
-    def epoch(carry, key, data):
+    def epoch(carry, key, data, warming):
         # data leaves: [D, N_d, ...]; shuffle within each device's share.
         perm = jax.random.permutation(key, samples_per_device)
         size = samples_per_device // cfg.num_minibatches
@@ -321,7 +331,7 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
             return jax.tree.map(lambda x: x[:, idx].reshape(-1, *x.shape[2:]), data)
 
         return jax.lax.scan(
-            lambda c, i: sgd_step(c, minibatch(i)), carry, jp.arange(cfg.num_minibatches)
+            lambda c, i: sgd_step(c, minibatch(i), warming), carry, jp.arange(cfg.num_minibatches)
         )
 
     def to_device_major(x):
@@ -357,8 +367,9 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
             "targets": targets,
         }
         data = jax.tree.map(to_device_major, data)
+        warming = state.iteration < cfg.value_warmup_iterations
         (params, opt_state, _), sgd_metrics = jax.lax.scan(
-            lambda c, k: epoch(c, k, data),
+            lambda c, k: epoch(c, k, data, warming),
             (state.params, state.opt_state, stats),
             jax.random.split(key_sgd, cfg.num_epochs),
         )

@@ -153,10 +153,12 @@ def test_fixed_learning_rate_stays():
     np.testing.assert_allclose(float(state.opt_state.hyperparams["learning_rate"]), 3e-3)
 
 
-@pytest.mark.parametrize("layout", ["decentralized", "centralized"])
+@pytest.mark.parametrize("layout", ["decentralized", "centralized", "shared"])
 def test_value_warmup_moves_only_the_critic(layout):
     """During the warm-up the policy and the adaptive rate hold still while the
-    value network learns; after it the policy moves."""
+    value network learns, and Adam's policy moments follow the gradients (so
+    the first real step is not inflated by a worn-off bias correction); after
+    it the policy moves."""
     cfg = dataclasses.replace(
         SMALL, layout=layout, value_warmup_iterations=2, learning_rate_schedule="adaptive",
         desired_kl=10.0,
@@ -169,6 +171,9 @@ def test_value_warmup_moves_only_the_critic(layout):
         state, metrics = trainer.iteration(state)
         jax.tree.map(np.testing.assert_array_equal, state.params["policy"], policy0)
         np.testing.assert_allclose(float(state.opt_state.hyperparams["learning_rate"]), 3e-3)
+    adam = state.opt_state.inner_state[0]  # optax.adam: (ScaleByAdamState, ...)
+    nu = max(float(jp.abs(x).max()) for x in jax.tree.leaves(adam.nu["policy"]))
+    assert nu > 0.0
     moved = jax.tree.map(lambda a, b: float(np.abs(np.asarray(a) - b).max()),
                          state.params["value"], value0)  # fmt: skip
     assert max(jax.tree.leaves(moved)) > 1e-4

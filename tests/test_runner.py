@@ -6,6 +6,7 @@ limit after one iteration and resumed.  Both must end with identical
 training states.
 """
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -111,10 +112,13 @@ def test_fine_tuning_starts_from_the_given_policy(runs, tmp_path):
         for k in src.files:
             if k.startswith("policy/"):  # moved by 1e-12 per Adam step at most
                 np.testing.assert_allclose(new[k], src[k], atol=1e-8, err_msg=k)
-        # the statistics continue: one more iteration's samples on top
-        assert float(new["normalizer/count"]) > float(src["normalizer/count"])
+        # the statistics continue: one more iteration's 4 x 5 samples on top
+        assert float(new["normalizer/count"]) == float(src["normalizer/count"]) + 20
+        assert int(new["iteration"]) == 1 and int(src["iteration"]) == 4
     info = json.loads((tuned / runner.INIT_FILE).read_text())
     assert info["policy"] == str((whole / "policy.npz").resolve())
+    assert info["sha256"] == hashlib.sha256((whole / "policy.npz").read_bytes()).hexdigest()
+    assert info["source_iteration"] == 4
     assert info["source_env_steps"] == runner.read_metrics(whole)[-1]["env_steps"]
     assert info["reset_std"] is None
     # A fresh run of the same seed does not start there.
@@ -140,7 +144,19 @@ def test_fine_tuning_refusals_are_named(runs, tmp_path):
     with pytest.raises(SystemExit, match="does not fit this network"):
         train_cli.main([*args, "--hidden", "16,16", "--init-from", str(whole),
                         "--run-dir", str(tmp_path / "b")])  # fmt: skip
-    with pytest.raises(SystemExit, match="--init-from cannot change on --resume"):
+    assert not (tmp_path / "b" / "config.json").exists()  # refused before anything is written
+    with pytest.raises(SystemExit, match="normalize_observations=True, this one False"):
+        train_cli.main([*args, "--normalize_observations", "0", "--init-from", str(whole),
+                        "--run-dir", str(tmp_path / "b2")])  # fmt: skip
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes((whole / "policy.npz").read_bytes()[:300])
+    with pytest.raises(SystemExit, match="not a readable policy file"):
+        train_cli.main([*args, "--init-from", str(truncated), "--run-dir", str(tmp_path / "d")])
+    other = tmp_path / "other.npz"
+    np.savez(other, weights=np.zeros(3))
+    with pytest.raises(SystemExit, match="not a policy file of this project"):
+        train_cli.main([*args, "--init-from", str(other), "--run-dir", str(tmp_path / "e")])
+    with pytest.raises(SystemExit, match="--resume continues"):
         train_cli.main(["--resume", str(whole), "--init-from", str(whole)])
     with pytest.raises(SystemExit, match="init_std"):
         train_cli.main([*args, "--init-from", str(whole), "--init-std", "nan",

@@ -172,8 +172,13 @@ def _resume_overrides(args, train_cfg: TrainConfig) -> dict:
     }
     fixed = {
         "--env": args.env, "--scenario": args.scenario, "--config": args.config,
-        "--hidden": args.hidden, "--init-std": args.init_std, "--init-from": args.init_from,
+        "--hidden": args.hidden, "--init-std": args.init_std,
     }  # fmt: skip
+    if args.init_from is not None:
+        raise ValueError(
+            "--init-from starts a new run from another run's policy; --resume continues "
+            "this run from its own checkpoint (use one of them)"
+        )
     for flag, value in fixed.items():
         if value:
             raise ValueError(

@@ -21,12 +21,14 @@ from __future__ import annotations
 import dataclasses
 import fcntl
 import hashlib
+import io
 import json
 import math
 import os
 import signal
 import threading
 import time
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +48,7 @@ POLICY_FILE = "policy.npz"
 LOCK_FILE = ".lock"
 CHECKPOINT_DIR = "checkpoints"
 INIT_FILE = "init_from.json"
+_STATS_KEYS = ("normalizer/mean", "normalizer/var", "normalizer/count")
 
 
 class TrainingDiverged(RuntimeError):
@@ -60,6 +63,16 @@ class WarmStartMismatch(ValueError):
     """The policy to start from does not fit this run's networks."""
 
 
+# Settings of the run a policy came from that must equal the new run's: the
+# policy's inputs and outputs mean something else otherwise (shapes alone do
+# not show it).
+_SAME_MEANING = {
+    "train.normalize_observations": ("train", "normalize_observations"),
+    "action_scale": ("scenario", "action_scale"),
+    "scene.num_agents": ("scenario", "scene", "num_agents"),
+}
+
+
 @dataclasses.dataclass(frozen=True)
 class WarmStart:
     """Start a new run from another run's policy (fine-tuning).
@@ -68,16 +81,23 @@ class WarmStart:
     ``policy.npz``; the value network, the optimizer (Adam's moments, the
     adaptive rate back at ``TrainConfig.learning_rate``), the RNG and the
     environments start fresh, as in brax's ``restore_params`` and rsl_rl's
-    ``load_run``.  ``reset_std`` sets every action std of the loaded policy
-    (exploration for the new task); None keeps the learned one.
+    ``load_run``.  The statistics keep their count, so they move as slowly as
+    they did at the end of the source run.  ``reset_std`` sets every action
+    std of the loaded policy (exploration for the new task); None keeps the
+    learned one.  Built by :meth:`of`, which reads and checks the file once
+    (what is applied is what was hashed).
     """
 
     path: Path  # the policy.npz file
+    arrays: dict[str, np.ndarray]
+    sha256: str
+    source: dict[str, Any]  # what init_from.json records about the source run
+    source_config: dict | None  # the source run's config.json, when beside the file
     reset_std: float | None = None
 
     @classmethod
     def of(cls, source: str | os.PathLike, reset_std: float | None = None) -> WarmStart:
-        """``source``: a run directory (its policy.npz) or a .npz file."""
+        """``source``: a run directory (its policy.npz) or a policy .npz file."""
         path = Path(source)
         if path.is_dir():
             path = path / POLICY_FILE
@@ -87,21 +107,88 @@ class WarmStart:
                 f"{POLICY_FILE}, or such a file)"
             )
         if reset_std is not None and not (math.isfinite(reset_std) and reset_std > 0):
-            raise ValueError(f"reset_std={reset_std!r} must be a finite number > 0")
-        return cls(path=path.resolve(), reset_std=reset_std)
+            raise ValueError(f"--init-std {reset_std!r} must be a finite number > 0")
+        data = path.read_bytes()
+        try:
+            with np.load(io.BytesIO(data)) as f:
+                arrays = {k: np.asarray(f[k]) for k in f.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+            raise ValueError(f"--init-from {path}: not a readable policy file ({e})") from None
+        missing = [k for k in _STATS_KEYS if k not in arrays]
+        if missing or not any(k.startswith("policy/") for k in arrays):
+            raise ValueError(
+                f"--init-from {path}: not a policy file of this project (no "
+                f"{', '.join(missing) or 'policy/ arrays'})"
+            )
+        source_config = None
+        config_path = path.parent / CONFIG_FILE
+        if config_path.is_file():
+            try:
+                source_config = json.loads(config_path.read_text())
+            except ValueError:
+                source_config = None
+        iteration = int(arrays["iteration"]) if "iteration" in arrays else None
+        info: dict[str, Any] = {"source_iteration": iteration, "source_env_steps": None}
+        try:
+            rows = read_metrics(path.parent)
+        except (OSError, ValueError):
+            rows = []
+        if iteration is not None:
+            info["source_env_steps"] = next(
+                (r.get("env_steps") for r in rows if r.get("iteration") == iteration), None
+            )
+        elif rows:  # a file older than its iteration record: the run's last row
+            info["source_env_steps"] = rows[-1].get("env_steps")
+            info["source_env_steps_from"] = "the last metrics row"
+        return cls(path.resolve(), arrays, hashlib.sha256(data).hexdigest(), info,
+                   source_config, reset_std)  # fmt: skip
+
+    def check(self, env: TeamEnv, cfg: TrainConfig, trainer) -> None:
+        """Refuses a policy that does not fit ``trainer``'s networks, or whose run's
+        observations or actions meant something else (nothing is computed)."""
+        template = jax.eval_shape(trainer.nets.init, jax.random.PRNGKey(0))
+        try:
+            _fit_policy(self.arrays, template, self.path)
+        except ValueError as e:
+            raise WarmStartMismatch(
+                f"--init-from {e} (the run it came from had other network widths, layout, "
+                "team size or observations)"
+            ) from None
+        want = (env.num_agents, env.observation_size)
+        if self.arrays["normalizer/mean"].shape != want:
+            raise WarmStartMismatch(
+                f"--init-from {self.path}: its observation statistics have shape "
+                f"{self.arrays['normalizer/mean'].shape}, this run's {want}"
+            )
+        if not isinstance(self.source_config, dict):
+            return  # a bare file: only the shapes can be checked
+        new = {"train": dataclasses.asdict(cfg), "scenario": dataclasses.asdict(env.config)}
+        for name, keys in _SAME_MEANING.items():
+            old, now = self.source_config, new
+            for k in keys:
+                old = old.get(k) if isinstance(old, dict) else None
+                now = now.get(k) if isinstance(now, dict) else None
+            if old is not None and old != now:
+                raise WarmStartMismatch(
+                    f"--init-from {self.path}: its run has {name}={old!r}, this one {now!r}; "
+                    "the policy would read or act on another scale"
+                )
 
     def apply(self, state: TrainState) -> TrainState:
         """``state`` (fresh from ``Trainer.init``) with the loaded policy and statistics."""
         try:
-            params, stats = load_policy(self.path, state.params)
+            params, stats = _fit_policy(self.arrays, state.params, self.path)
         except ValueError as e:
             raise WarmStartMismatch(
-                f"--init-from {self.path}: {e} (the run it came from had other network "
-                "widths, layout, team size or observations)"
+                f"--init-from {e} (the run it came from had other network widths, layout, "
+                "team size or observations)"
             ) from None
         stats = jax.tree.map(lambda new, old: np.asarray(new, old.dtype), stats, state.normalizer)
         if jax.tree.map(np.shape, stats) != jax.tree.map(np.shape, state.normalizer):
-            raise WarmStartMismatch(f"--init-from {self.path}: observation statistics differ")
+            raise WarmStartMismatch(
+                f"--init-from {self.path}: its observation statistics have other shapes "
+                "(another observation layout or team size)"
+            )
         policy = params["policy"]
         if self.reset_std is not None:
             log_std = policy["log_std"]
@@ -113,17 +200,12 @@ class WarmStart:
         return state.replace(params=params, normalizer=stats)
 
     def record(self, run_dir: Path) -> None:
-        source_steps = None
-        try:
-            rows = read_metrics(self.path.parent)
-            source_steps = rows[-1].get("env_steps") if rows else None
-        except (OSError, ValueError):
-            pass
         info = {
             "policy": str(self.path),
-            "sha256": hashlib.sha256(self.path.read_bytes()).hexdigest(),
-            "source_env_steps": source_steps,
+            "sha256": self.sha256,
+            **self.source,
             "reset_std": self.reset_std,
+            "std": "reset to reset_std" if self.reset_std else "the loaded policy's",
         }
         atomic_write_text(run_dir / INIT_FILE, json.dumps(info, indent=2) + "\n")
 
@@ -381,9 +463,15 @@ def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from) -
             f"{run_dir} already holds a run ({found}); pass --resume to continue it "
             "or choose another --run-dir"
         )
+    trainer = make_train(env, cfg)
+    if init_from is not None:  # before anything is written: a refusal leaves nothing
+        init_from.check(env, cfg, trainer)
     # On resume too: config.json records what the run continues with.
     save_config(run_dir, env.config, cfg)
-    trainer = make_train(env, cfg)
+    if not resume:  # a fresh run's own record only (not one left by a refused start)
+        (run_dir / INIT_FILE).unlink(missing_ok=True)
+        if init_from is not None:
+            init_from.record(run_dir)
     if resume:  # before the manager lists the steps: a damaged one is moved aside
         for bad, why in checkpoint.set_aside_damaged(run_dir / CHECKPOINT_DIR):
             print(f"warning: checkpoint {bad.name} is damaged ({why}), moved to {bad}; "
@@ -395,7 +483,6 @@ def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from) -
             state = trainer.shard(checkpoint.restore(mgr, env, state))
         elif init_from is not None:
             state = trainer.shard(init_from.apply(state))
-            init_from.record(run_dir)
         start = int(state.iteration)
         if resume:
             truncate_metrics(run_dir, start)
@@ -478,8 +565,8 @@ def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from) -
 
 
 def export_policy(run_dir: Path, state: TrainState) -> Path:
-    """The policy trees and observation statistics, as a small ``.npz``."""
-    flat = {}
+    """The policy trees, observation statistics and iteration, as a small ``.npz``."""
+    flat = {"iteration": np.asarray(state.iteration)}
     for path, leaf in jax.tree_util.tree_leaves_with_path(state.params["policy"]):
         flat["policy/" + jax.tree_util.keystr(path)] = np.asarray(leaf)
     flat["normalizer/mean"] = np.asarray(state.normalizer.mean)
@@ -494,21 +581,31 @@ def export_policy(run_dir: Path, state: TrainState) -> Path:
 def load_policy(run_dir: Path, template_params: dict) -> tuple[dict, Any]:
     """Reads :func:`export_policy`'s file back onto ``template_params``'s structure.
 
-    ``run_dir``: a run directory (its policy.npz) or the .npz file itself.
+    ``run_dir``: a run directory (its policy.npz) or the file itself.
     """
-    from quadteam.ppo.normalizer import RunningStats
-
     path = Path(run_dir)
-    path = path if path.suffix == ".npz" else path / POLICY_FILE
+    path = path if path.is_file() else path / POLICY_FILE
     if not path.exists():
         raise FileNotFoundError(f"{path} is missing: train the run to its end first")
     with np.load(path) as f:
-        leaves = []
-        for p, leaf in jax.tree_util.tree_leaves_with_path(template_params["policy"]):
-            key = "policy/" + jax.tree_util.keystr(p)
-            if key not in f or f[key].shape != leaf.shape:
-                raise ValueError(f"{path} does not fit this network: {key}")
-            leaves.append(f[key])
-        policy = jax.tree_util.tree_unflatten(jax.tree.structure(template_params["policy"]), leaves)
-        stats = RunningStats(f["normalizer/count"], f["normalizer/mean"], f["normalizer/var"])
+        arrays = {k: f[k] for k in f.files}
+    return _fit_policy(arrays, template_params, path)
+
+
+def _fit_policy(arrays: dict, template_params: dict, path: Path) -> tuple[dict, Any]:
+    """The policy trees of ``arrays`` on ``template_params``'s structure, and the stats."""
+    from quadteam.ppo.normalizer import RunningStats
+
+    leaves = []
+    for p, leaf in jax.tree_util.tree_leaves_with_path(template_params["policy"]):
+        key = "policy/" + jax.tree_util.keystr(p)
+        if key not in arrays or arrays[key].shape != leaf.shape:
+            raise ValueError(f"{path} does not fit this network: {key}")
+        leaves.append(arrays[key])
+    policy = jax.tree_util.tree_unflatten(jax.tree.structure(template_params["policy"]), leaves)
+    if any(k not in arrays for k in _STATS_KEYS):
+        raise ValueError(f"{path} holds no observation statistics ({', '.join(_STATS_KEYS)})")
+    stats = RunningStats(
+        arrays["normalizer/count"], arrays["normalizer/mean"], arrays["normalizer/var"]
+    )
     return {**template_params, "policy": policy}, stats

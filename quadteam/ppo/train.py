@@ -135,7 +135,8 @@ class TrainConfig:
     200); 0 keeps the initial level.  Ignored by the adaptive curriculum."""
     value_warmup_iterations: int = 0
     """Iterations at the start in which only the value network learns: the
-    policy's gradients are zeroed and the adaptive rate holds still.  For a
+    policy's updates are held at zero (Adam's moments still follow its
+    gradients) and the adaptive rate holds still.  For a
     fine-tuned run (``--init-from``), whose new critic would otherwise steer
     the loaded policy with advantages from a random value function (the first
     update of a fine-tuned run moved the policy by an approximate KL of 0.87)."""
@@ -305,9 +306,6 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
     def sgd_step(carry, batch, warming):
         params, opt_state, stats = carry
         grads, metrics = jax.grad(loss_fn, has_aux=True)(params, stats, batch)
-        if cfg.value_warmup_iterations:  # the policy holds still while the critic fits
-            keep = jp.logical_not(warming).astype(jp.float32)
-            grads = {**grads, "policy": jax.tree.map(lambda g: g * keep, grads["policy"])}
         if adaptive_lr:  # from the KL of the policy that acted to the current one
             old = opt_state.hyperparams["learning_rate"]
             lr = adapt_learning_rate(old, metrics["loss/approx_kl"], cfg.desired_kl)
@@ -316,6 +314,13 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
             opt_state = opt_state._replace(hyperparams=hyper)
         grads, norm = clip_grads(grads, cfg.max_grad_norm, per_agent_clip)
         updates, opt_state = optimizer.update(grads, opt_state, params)
+        if cfg.value_warmup_iterations:
+            # The policy holds still while the critic fits.  Adam still sees the
+            # policy's gradients, so its moments are warm (not zero under a
+            # worn-off bias correction, which would make the first real steps
+            # several times too large) when the warm-up ends.
+            held = jax.tree.map(lambda u: jp.where(warming, 0.0, u), updates["policy"])
+            updates = {**updates, "policy": held}
         params = optax.apply_updates(params, updates)
         metrics["loss/grad_norm"] = jp.mean(norm)
         metrics["optimizer/learning_rate"] = opt_state.hyperparams["learning_rate"]

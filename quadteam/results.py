@@ -146,11 +146,16 @@ def plot_sweep(run_dir: Path, name: str = "sweep", out: Path | None = None) -> P
         with np.load(run_dir / "eval" / r["trajectory"]) as f:
             alive = f["alive"] > 0
             t = np.arange(alive.shape[0]) * float(f["dt"])
-            series = {k: np.where(alive, f[k], np.nan) for k in ("forward_speed", "yaw_rate")}
+            # Mean over the episodes still running; nan once none is (every one fell).
+            count = alive.sum(axis=1)
+            series = {
+                k: np.where(count > 0, np.where(alive, f[k], 0.0).sum(axis=1), np.nan)
+                / np.maximum(count, 1)
+                for k in ("forward_speed", "yaw_rate")
+            }
         label = f"{r['payload_mass']:g} kg, {r['forward_speed']:g} m/s"
         for ax, key in zip(axes, ("forward_speed", "yaw_rate"), strict=False):
-            with np.errstate(invalid="ignore"):
-                (line,) = ax.plot(t, np.nanmean(series[key], axis=1), label=label)
+            (line,) = ax.plot(t, series[key], label=label)
             cmd = r["forward_speed"] if key == "forward_speed" else r["yaw_rate"]
             ax.axhline(cmd, ls="--", lw=0.8, c=line.get_color())
     for ax, ylabel in zip(axes, ("payload forward speed (m/s)", "payload yaw rate (rad/s)"),

@@ -116,7 +116,7 @@ def test_fine_tuning_starts_from_the_given_policy(runs, tmp_path):
         assert float(new["normalizer/count"]) == float(src["normalizer/count"]) + 20
         assert int(new["iteration"]) == 1 and int(src["iteration"]) == 4
     info = json.loads((tuned / runner.INIT_FILE).read_text())
-    assert info["policy"] == str((whole / "policy.npz").resolve())
+    assert Path(info["policy"]).resolve() == (whole / "policy.npz").resolve()
     assert info["sha256"] == hashlib.sha256((whole / "policy.npz").read_bytes()).hexdigest()
     assert info["source_iteration"] == 4
     assert info["source_env_steps"] == runner.read_metrics(whole)[-1]["env_steps"]

@@ -200,8 +200,14 @@ class WarmStart:
         return state.replace(params=params, normalizer=stats)
 
     def record(self, run_dir: Path) -> None:
+        # Relative to the working directory where it lies under it (a record that
+        # still reads right in a clone of the repository), else absolute.
+        try:
+            shown = str(self.path.relative_to(Path.cwd().resolve()))
+        except ValueError:
+            shown = str(self.path)
         info = {
-            "policy": str(self.path),
+            "policy": shown,
             "sha256": self.sha256,
             **self.source,
             "reset_std": self.reset_std,

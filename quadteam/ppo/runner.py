@@ -146,14 +146,7 @@ class WarmStart:
     def check(self, env: TeamEnv, cfg: TrainConfig, trainer) -> None:
         """Refuses a policy that does not fit ``trainer``'s networks, or whose run's
         observations or actions meant something else (nothing is computed)."""
-        template = jax.eval_shape(trainer.nets.init, jax.random.PRNGKey(0))
-        try:
-            _fit_policy(self.arrays, template, self.path)
-        except ValueError as e:
-            raise WarmStartMismatch(
-                f"--init-from {e} (the run it came from had other network widths, layout, "
-                "team size or observations)"
-            ) from None
+        self._fit(jax.eval_shape(trainer.nets.init, jax.random.PRNGKey(0)))
         want = (env.num_agents, env.observation_size)
         if self.arrays["normalizer/mean"].shape != want:
             raise WarmStartMismatch(
@@ -175,20 +168,10 @@ class WarmStart:
                 )
 
     def apply(self, state: TrainState) -> TrainState:
-        """``state`` (fresh from ``Trainer.init``) with the loaded policy and statistics."""
-        try:
-            params, stats = _fit_policy(self.arrays, state.params, self.path)
-        except ValueError as e:
-            raise WarmStartMismatch(
-                f"--init-from {e} (the run it came from had other network widths, layout, "
-                "team size or observations)"
-            ) from None
+        """``state`` (fresh from ``Trainer.init``) with the loaded policy and statistics;
+        :meth:`check` has refused what does not fit."""
+        params, stats = self._fit(state.params)
         stats = jax.tree.map(lambda new, old: np.asarray(new, old.dtype), stats, state.normalizer)
-        if jax.tree.map(np.shape, stats) != jax.tree.map(np.shape, state.normalizer):
-            raise WarmStartMismatch(
-                f"--init-from {self.path}: its observation statistics have other shapes "
-                "(another observation layout or team size)"
-            )
         policy = params["policy"]
         if self.reset_std is not None:
             log_std = policy["log_std"]
@@ -198,6 +181,15 @@ class WarmStart:
             lambda new, old: np.asarray(new, old.dtype), {**params, "policy": policy}, state.params
         )
         return state.replace(params=params, normalizer=stats)
+
+    def _fit(self, template):
+        try:
+            return _fit_policy(self.arrays, template, self.path)
+        except ValueError as e:
+            raise WarmStartMismatch(
+                f"--init-from {e} (the run it came from had other network widths, layout, "
+                "team size or observations)"
+            ) from None
 
     def record(self, run_dir: Path) -> None:
         # Relative to the working directory where it lies under it (a record that

@@ -187,3 +187,66 @@ def sweep_rows(run_dir: Path, name: str) -> list[dict[str, Any]]:
     from quadteam.sweep import read_table
 
     return read_table(Path(run_dir) / "sweep" / name)
+
+
+def plot_comparison(out_stem: Path, out: Path | None = None) -> Path:
+    """Fig. 8 across runs, saved as ``out_stem.png``: each run's joint jerk and knee
+    similarity by layout (a filled marker: no episode fell; hollow: some fell),
+    and episode 0's left-front knee angles of each layout's first run whose
+    trajectory is kept, masked after the episode ends."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from quadteam import compare
+
+    out_stem = Path(out_stem)
+    rows, summary = compare.read(out_stem)
+    out = out or out_stem.with_suffix(".png")
+    layouts = list(summary)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 3.8))
+    for ax, key, label in ((axes[0], "joint_jerk", "joint jerk (rad²/s⁶)"),
+                           (axes[1], "knee_similarity", "knee similarity")):  # fmt: skip
+        for x, layout in enumerate(layouts):
+            for r in (r for r in rows if r["layout"] == layout):
+                if r.get(key) is None:
+                    continue
+                walked = r["falls"] == 0
+                ax.scatter(x, r[key], s=40, edgecolors=f"C{x}",
+                           facecolors=f"C{x}" if walked else "none")  # fmt: skip
+                ax.annotate(f"s{r['seed']}", (x, r[key]), xytext=(6, -3),
+                            textcoords="offset points", fontsize=7)  # fmt: skip
+            mean = summary[layout][key]["mean"]
+            if mean is not None:
+                ax.hlines(mean, x - 0.25, x + 0.25, colors=f"C{x}")
+        ax.set_xticks(range(len(layouts)), layouts)
+        ax.set_xlim(-0.6, len(layouts) - 0.4)
+        ax.set_ylabel(label)
+    axes[0].set_yscale("log")
+    ax = axes[2]
+    for x, layout in enumerate(layouts):
+        for r in (r for r in rows if r["layout"] == layout):
+            path = Path(r["run"]) / "eval" / r["trajectory"]
+            if not path.exists():
+                continue
+            with np.load(path) as f:
+                alive = f["alive"][:, 0] > 0
+                t = np.arange(alive.shape[0]) * float(f["dt"])
+                knee = np.where(alive[:, None], f["joint_angles"][:, 0, :, 2], np.nan)
+            for a in range(knee.shape[1]):
+                ax.plot(t, knee[:, a], c=f"C{x}", lw=0.8, alpha=0.5 + 0.5 * (a == 0),
+                        label=f"{layout} s{r['seed']}" if a == 0 else None)  # fmt: skip
+            break
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("left-front knee (rad), every agent")
+    if ax.lines:
+        ax.legend(fontsize=7)
+    fig.suptitle(f"{out_stem.name}: {rows[0]['payload_mass']:g} kg, "
+                 f"{rows[0]['forward_speed']:g} m/s, "
+                 f"{'mean' if rows[0]['deterministic'] else 'stochastic'} policy")  # fmt: skip
+    fig.tight_layout()
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=110, format=Path(out).suffix[1:] or "png")
+    plt.close(fig)
+    return out

@@ -105,11 +105,11 @@ def sweep(run_dir: Path, sc: SweepConfig, progress=print) -> list[dict]:
     return rows
 
 
-def write_table(stem: Path, rows: list[dict]) -> None:
-    """``stem.csv`` and ``stem.json``, the same rows, each written atomically."""
+def write_table(stem: Path, rows: list[dict], columns: tuple[str, ...] = COLUMNS) -> None:
+    """``stem.csv`` (``columns``) and ``stem.json`` (whole rows), each written atomically."""
     stem.parent.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO(newline="")
-    w = csv.DictWriter(buf, fieldnames=COLUMNS, extrasaction="ignore")
+    w = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
     w.writeheader()
     w.writerows(rows)
     atomic_write_text(stem.with_suffix(".csv"), buf.getvalue())

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from quadteam import metrics
+from quadteam import compare, metrics
 
 DT = 0.01
 
@@ -95,3 +95,27 @@ def test_events_per_episode():
         "fall": 0.75,
         "payload_drop": 0.25,
     }
+
+
+def test_layout_summary_aggregates_over_runs_and_apart_over_walking_ones():
+    def r(layout, seed, falls, jerk, knee=0.5, speed=0.6, rms=0.1):
+        return {"layout": layout, "seed": seed, "env_steps": 100, "falls": falls,
+                "joint_jerk": jerk, "knee_similarity": knee, "mean_forward_speed": speed,
+                "speed_rms_error": rms}  # fmt: skip
+
+    rows = [r("decentralized", 0, 0, 1.0), r("centralized", 0, 16, 10.0, rms=None),
+            r("decentralized", 1, 0, 3.0), r("centralized", 1, 0, 2.0),
+            r("decentralized", 2, 4, 8.0)]  # fmt: skip
+    s = compare.summarize(rows)
+    assert list(s) == ["decentralized", "centralized"]  # in the order first seen
+    d, c = s["decentralized"], s["centralized"]
+    assert d["runs"] == 3 and d["seeds"] == [0, 1, 2] and d["walking_runs"] == 2
+    assert d["joint_jerk"] == {"mean": 4.0, "std": pytest.approx(np.std([1, 3, 8])),
+                               "min": 1.0, "max": 8.0, "n": 3}  # fmt: skip
+    assert d["joint_jerk_walking"]["mean"] == 2.0 and d["joint_jerk_walking"]["n"] == 2
+    assert c["falls"]["mean"] == 8.0 and c["walking_runs"] == 1
+    assert c["joint_jerk_walking"] == {"mean": 2.0, "std": 0.0, "min": 2.0, "max": 2.0, "n": 1}
+    # A number some runs lack (no window left: every episode fell) is averaged over the rest.
+    assert c["speed_rms_error"]["n"] == 1 and c["speed_rms_error"]["mean"] == 0.1
+    none = compare.summarize([r("shared", 0, 16, None, knee=None)])["shared"]
+    assert none["joint_jerk"] == {"mean": None, "std": None, "min": None, "max": None, "n": 0}

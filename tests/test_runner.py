@@ -18,6 +18,7 @@ import pytest
 
 from quadteam.evaluate import EvalConfig, evaluate
 from quadteam.ppo import checkpoint, runner
+from train import compare as compare_cli
 from train import sweep as sweep_cli
 from train import train as train_cli
 
@@ -222,6 +223,37 @@ def test_sweep_writes_one_table_and_a_figure(swept):
         assert r["episodes"] == 2 and 0 <= r["falls"] <= 2
     with pytest.raises(SystemExit, match="masses"):
         sweep_cli.main([str(whole), "--masses", "-1"])
+
+
+def test_compare_tabulates_runs_with_their_layout_seed_and_budget(runs, tmp_path):
+    whole, cut = runs
+    out = tmp_path / "fig8"
+    rows, summary = compare_cli.main(
+        [str(whole), str(cut), "--episodes", "2", "--backend", "mujoco", "--out", str(out)]
+    )
+    for path in (out.with_suffix(".csv"), out.with_suffix(".json"),
+                 tmp_path / "fig8-summary.json", out.with_suffix(".png")):  # fmt: skip
+        assert path.stat().st_size > 0, path
+    last = [json.loads(x) for x in (whole / "metrics.jsonl").read_text().splitlines()][-1]
+    assert [r["run"] for r in rows] == [str(whole), str(cut)]
+    assert rows[0]["layout"] == "decentralized" and rows[0]["seed"] == 0
+    assert (rows[0]["iteration"], rows[0]["env_steps"]) == (last["iteration"], last["env_steps"])
+    assert all(r["episodes"] == 2 and r["payload_mass"] == 8.0 for r in rows)
+    assert all((Path(r["run"]) / "eval" / r["trajectory"]).exists() for r in rows)
+    s = summary["decentralized"]
+    assert s["runs"] == 2 and s["seeds"] == [0, 0]
+    jerks = [r["joint_jerk"] for r in rows if r["joint_jerk"] is not None]
+    assert s["joint_jerk"]["n"] == len(jerks)
+    if jerks:
+        assert s["joint_jerk"]["mean"] == pytest.approx(np.mean(jerks))
+    # The resumed run ends where the whole one does: the same policy, the same numbers.
+    assert rows[0]["joint_jerk"] == pytest.approx(rows[1]["joint_jerk"], rel=1e-6)
+    header = out.with_suffix(".csv").read_text().splitlines()[0].split(",")
+    assert header[:5] == ["run", "layout", "seed", "iteration", "env_steps"]
+    with pytest.raises(SystemExit, match="file stem"):
+        compare_cli.main([str(whole), "--out", str(tmp_path / "fig8.png")])
+    with pytest.raises(SystemExit, match="not a run directory"):
+        compare_cli.main([str(whole), str(tmp_path / "nowhere"), "--out", str(out)])
 
 
 def test_stochastic_evaluation_is_kept_apart(evaluated):

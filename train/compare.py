@@ -1,0 +1,55 @@
+"""Compare runs at one test point: ``python -m train.compare RUN... --out results/fig8``.
+
+Evaluates each run's policy (16 episodes, 8 kg, 0.75 m/s unless told) and
+writes ``OUT.csv`` / ``OUT.json`` (one row per run: layout, seed, env steps,
+falls, speed, joint jerk, knee similarity, ...), ``OUT-summary.json`` (per
+layout: mean, std, min, max over its runs) and ``OUT.png`` (the paper's
+Fig. 8 across runs).  For the decentralized-against-centralized claim, pass
+the same seeds of each layout trained on the same budget.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from quadteam import compare, physics, results
+from quadteam.evaluate import EvalConfig
+
+
+def main(argv: list[str] | None = None) -> tuple[list[dict], dict]:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run_dirs", type=Path, nargs="+")
+    p.add_argument("--out", type=Path, required=True, help="file stem of the table and figure")
+    p.add_argument("--payload-mass", type=float, default=8.0)
+    p.add_argument("--speed", type=float, default=0.75, help="commanded forward speed (m/s)")
+    p.add_argument("--scenario", default=None)
+    p.add_argument("--episodes", type=int, default=16)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--backend", choices=physics.BACKENDS, default="auto")
+    p.add_argument("--stochastic", action="store_true", help="sample the policy's noise")
+    args = p.parse_args(argv)
+    if args.out.suffix:
+        raise SystemExit(f"error: --out {args.out} is a file stem (no suffix): OUT.csv, OUT.png")
+    try:
+        ec = EvalConfig(
+            scenario=args.scenario, payload_mass=args.payload_mass, forward_speed=args.speed,
+            episodes=args.episodes, seed=args.seed, backend=args.backend,
+            deterministic=not args.stochastic,
+        )  # fmt: skip
+        rows, summary = compare.compare(args.run_dirs, ec, args.out)
+    except (ValueError, FileNotFoundError) as e:
+        raise SystemExit(f"error: {e}") from None
+    figure = results.plot_comparison(args.out)
+    for layout, s in summary.items():
+        jerk = s["joint_jerk"]
+        shown = "-" if jerk["mean"] is None else f"{jerk['mean']:.3g} +- {jerk['std']:.2g}"
+        print(f"{layout}: {s['runs']} runs (seeds {s['seeds']}), {s['walking_runs']} without a "
+              f"fall, joint jerk {shown}")  # fmt: skip
+    print(f"wrote {args.out}.csv, .json, -summary.json and {figure}")
+    return rows, summary
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

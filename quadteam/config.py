@@ -22,6 +22,7 @@ from quadteam.checks import (
     NON_NEGATIVE,
     POSITIVE,
     at_least,
+    between,
     check_type,
     one_of,
     ordered_pair,
@@ -131,12 +132,19 @@ class ScenarioConfig:
     """Physics: ``mjx`` (MuJoCo MJX, jitted), ``mujoco`` (MuJoCo C on every CPU
     core) or ``auto`` (``mujoco`` on a CPU, ``mjx`` on an accelerator); see
     :mod:`quadteam.physics`."""
+    reset_joint_noise: float = 0.0
+    """Half-width (rad) of a uniform draw added to each robot's 12 joint angles
+    at every reset, a draw per environment and episode.  0 (the default, as
+    the paper gives none): every episode starts from the same standing pose,
+    so on flat ground a deterministic policy repeats one episode; evaluations
+    set their own (:class:`quadteam.evaluate.EvalConfig`)."""
 
     def __post_init__(self):
         validate(
             self,
             {
                 "episode_length": at_least(1),
+                "reset_joint_noise": between(0.0, 0.5),
                 "action_scale": POSITIVE,
                 "backend": one_of(BACKENDS),
                 "reward_aggregation": one_of(AGGREGATIONS),

@@ -179,6 +179,9 @@ class TeamEnv:
             [cfg.command.forward_speed, cfg.command.lateral_speed, cfg.command.yaw_rate]
         ).T
         command = jax.random.uniform(key_cmd, (3,), minval=lo, maxval=hi)
+        noise = cfg.reset_joint_noise
+        if noise > 0:  # split only then: a run without noise keeps its random stream
+            rng, key_noise = jax.random.split(rng)
 
         # Stand every robot on the terrain under its vertex; the payload rests
         # level on the highest support.
@@ -190,6 +193,11 @@ class TeamEnv:
         qpos = qpos.at[idx.root_qpos[:, 2]].add(ground)
         payload_z = cfg.scene.payload_rest_height + jp.max(ground) + 0.005
         qpos = qpos.at[idx.payload_qpos[2]].set(payload_z)
+        if noise > 0:
+            jitter = jax.random.uniform(
+                key_noise, idx.joint_qpos.shape, minval=-noise, maxval=noise
+            )
+            qpos = qpos.at[idx.joint_qpos].add(jitter)
         ctrl = (
             jp.zeros(self.mj_model.nu)
             .at[idx.actuators.ravel()]

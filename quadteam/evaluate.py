@@ -55,8 +55,15 @@ class EvalConfig:
     backend: str = "auto"
     """Physics to evaluate under, whichever trained the policy (sim-to-sim):
     ``mjx``, ``mujoco`` or ``auto`` (see :mod:`quadteam.physics`)."""
+    joint_noise: float = 0.05
+    """Half-width (rad) of the uniform draw added to every joint angle at each
+    episode's start (``ScenarioConfig.reset_joint_noise``), so that the
+    episodes of a deterministic policy differ; 0 repeats one episode on flat
+    ground."""
 
     def __post_init__(self):
+        if not 0 <= self.joint_noise <= 0.5:
+            raise ValueError(f"joint_noise={self.joint_noise} must lie in [0, 0.5] rad")
         if self.episodes < 1:
             raise ValueError(f"episodes={self.episodes} must be at least 1")
         if self.payload_mass is not None and self.payload_mass <= 0:
@@ -85,6 +92,7 @@ def eval_env(run_dir: Path, ec: EvalConfig) -> TeamEnv:
     overrides["initial_level"] = levels - 1 if ec.level is None else ec.level
     overrides["terrain.curriculum"] = "fixed"
     overrides["backend"] = physics.resolve_backend(ec.backend)
+    overrides["reset_joint_noise"] = ec.joint_noise
     return TeamEnv(load_scenario(name, **overrides))
 
 
@@ -120,6 +128,7 @@ def evaluate(run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True) -
             "yaw_rate": env.config.command.yaw_rate[0],
         },
         "zscale": env.config.terrain.initial_level * env.config.terrain.zscale_step,
+        "joint_noise": ec.joint_noise,
         "episodes": ec.episodes,
         "falls": int(np.sum(~survived)),
         "window_s": list(ec.window),
@@ -190,7 +199,9 @@ def _tag(s: dict) -> str:
     return (
         f"{s['scenario']}_m{s['payload_mass']:g}_v{c['forward_speed']:g}"
         f"_w{c['yaw_rate']:g}_z{s['zscale']:g}_{s['backend']}"
-        f"{'' if s['deterministic'] else '_stochastic'}_n{s['episodes']}_s{s['seed']}"
+        f"{'' if s['deterministic'] else '_stochastic'}"
+        f"{'_j{:g}'.format(s['joint_noise']) if s.get('joint_noise') else ''}"
+        f"_n{s['episodes']}_s{s['seed']}"
     )
 
 

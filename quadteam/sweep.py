@@ -22,8 +22,8 @@ from quadteam.fileio import atomic_write_text
 
 COLUMNS = (
     "scenario", "backend", "trained_backend", "deterministic", "payload_mass", "forward_speed",
-    "yaw_rate",
-    "zscale", "episodes", "falls", "payload_drops", "mean_forward_speed", "mean_yaw_rate",
+    "yaw_rate", "zscale", "joint_noise",
+    "episodes", "falls", "payload_drops", "mean_forward_speed", "mean_yaw_rate",
     "speed_settling_time", "speed_settled", "speed_rms_error", "speed_std",
     "yaw_rate_settling_time", "yaw_rate_settled", "yaw_rate_rms_error", "joint_jerk",
     "knee_similarity", "trajectory",
@@ -47,6 +47,8 @@ class SweepConfig:
     backend: str = "auto"
     deterministic: bool = True
     """Act with the policy's mean (False: sample its noise)."""
+    joint_noise: float = EvalConfig.joint_noise
+    """Joint-angle noise at each episode's start (rad; :class:`EvalConfig`)."""
     name: str = "sweep"
     """File stem of the table under ``run_dir/sweep/``."""
 
@@ -72,6 +74,7 @@ def row(summary: dict) -> dict:
         "forward_speed": summary["command"]["forward_speed"],
         "yaw_rate": summary["command"]["yaw_rate"],
         "zscale": summary["zscale"],
+        "joint_noise": summary.get("joint_noise", 0.0),  # older summaries had none
         "episodes": summary["episodes"],
         "falls": summary["falls"],
         "payload_drops": summary["events"].get("event/payload_drop", 0),
@@ -91,7 +94,7 @@ def sweep(run_dir: Path, sc: SweepConfig, progress=print) -> list[dict]:
         ec = EvalConfig(
             scenario=sc.scenario, payload_mass=mass, forward_speed=speed, yaw_rate=yaw,
             level=sc.level, episodes=sc.episodes, seed=sc.seed, backend=sc.backend,
-            deterministic=sc.deterministic,
+            deterministic=sc.deterministic, joint_noise=sc.joint_noise,
         )  # fmt: skip
         summary = evaluate(run_dir, ec, video=False)
         rows.append(row(summary))

@@ -23,6 +23,7 @@ OUT_OF_RANGE = {
     "action_scale": 0.0,
     "backend": "gpu",
     "reward_aggregation": "sum",
+    "reset_joint_noise": 0.6,
     "scene.num_agents": 0,
     "scene.payload_mass": 0.0,
     "scene.payload_size": (4.0, 0.0, 0.2),

@@ -254,3 +254,34 @@ def test_other_teams_and_payloads_keep_the_contract_and_stand(overrides):
             xy = np.asarray(state.data.qpos[:, env.index.payload_qpos[:2]])
     assert np.abs(xy).max() < 0.05  # the payload stayed where it was put
     np.testing.assert_array_equal(state.metrics["event/truncation"], 1.0)
+
+
+def test_reset_joint_noise_draws_each_start_apart_and_none_keeps_the_standing_pose():
+    """With ``reset_joint_noise`` every reset moves each joint by its own draw
+    within +-noise (the observation reads it); without, every start is the
+    standing pose and the random stream (the commands) is the one without the
+    option."""
+    keys = jax.random.split(jax.random.PRNGKey(0), 8)
+    levels = jp.zeros(8, jp.int32)
+    plain = quadteam.make_env("straight", backend="mujoco")
+    noisy = quadteam.make_env("straight", backend="mujoco", reset_joint_noise=0.1)
+    a, b = jax.vmap(plain.reset)(keys, levels), jax.vmap(noisy.reset)(keys, levels)
+    idx = plain.index
+    joints_a = np.asarray(a.data.qpos)[:, idx.joint_qpos]  # [8, A, 12]
+    joints_b = np.asarray(b.data.qpos)[:, idx.joint_qpos]
+    np.testing.assert_allclose(
+        joints_a, np.broadcast_to(scene.STANDING_POSE, joints_a.shape), atol=1e-6
+    )
+    jitter = joints_b - joints_a
+    assert np.abs(jitter).max() <= 0.1 + 1e-6 and np.abs(jitter).max() > 0.05
+    assert len({tuple(np.round(j.ravel(), 6)) for j in jitter}) == 8  # a draw per environment
+    # The rest of the state and the commands are untouched.
+    rest = np.ones(plain.mj_model.nq, bool)
+    rest[idx.joint_qpos.ravel()] = False
+    np.testing.assert_array_equal(
+        np.asarray(a.data.qpos)[:, rest], np.asarray(b.data.qpos)[:, rest]
+    )
+    np.testing.assert_array_equal(a.info["command"], b.info["command"])
+    assert not np.array_equal(np.asarray(a.obs), np.asarray(b.obs))
+    with pytest.raises(ValueError, match="reset_joint_noise"):
+        quadteam.make_env("straight", reset_joint_noise=0.8)

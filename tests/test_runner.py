@@ -265,6 +265,25 @@ def test_stochastic_evaluation_is_kept_apart(evaluated):
     assert (whole / "eval" / first["trajectory"]).exists()  # not overwritten
 
 
+def test_deterministic_episodes_differ_by_their_start_noise(runs):
+    """On flat ground the mean policy's episodes differ only by the start's
+    joint noise: with it they are distinct (and the tag says so), without it
+    one episode is repeated."""
+    whole, _ = runs
+    trajectories = {}
+    for noise in (0.0, 0.05):
+        ec = EvalConfig(scenario="straight", episodes=2, backend="mujoco", joint_noise=noise)
+        summary = evaluate(whole, ec, video=False)
+        assert summary["joint_noise"] == noise
+        assert ("_j0.05_" in summary["trajectory"]) == (noise > 0)
+        with np.load(whole / "eval" / summary["trajectory"]) as f:
+            trajectories[noise] = f["joint_angles"][:, :, 0, 2]  # [T, 2] a knee
+    np.testing.assert_array_equal(trajectories[0.0][:, 0], trajectories[0.0][:, 1])
+    assert not np.array_equal(trajectories[0.05][:, 0], trajectories[0.05][:, 1])
+    with pytest.raises(ValueError, match="joint_noise"):
+        EvalConfig(joint_noise=-0.1)
+
+
 def test_notebook_runs_on_a_tiny_run(swept, tmp_path):
     import nbformat
     from nbclient import NotebookClient

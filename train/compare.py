@@ -29,6 +29,11 @@ def main(argv: list[str] | None = None) -> tuple[list[dict], dict]:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--backend", choices=physics.BACKENDS, default="auto")
     p.add_argument("--stochastic", action="store_true", help="sample the policy's noise")
+    p.add_argument(
+        "--joint-noise", type=float, default=EvalConfig.joint_noise, metavar="RAD",
+        help="joint-angle noise at each episode's start, so that a deterministic "
+        "policy's episodes differ (default %(default)s; 0: one episode repeated)",
+    )  # fmt: skip
     args = p.parse_args(argv)
     if args.out.suffix:
         raise SystemExit(f"error: --out {args.out} is a file stem (no suffix): OUT.csv, OUT.png")
@@ -36,7 +41,7 @@ def main(argv: list[str] | None = None) -> tuple[list[dict], dict]:
         ec = EvalConfig(
             scenario=args.scenario, payload_mass=args.payload_mass, forward_speed=args.speed,
             episodes=args.episodes, seed=args.seed, backend=args.backend,
-            deterministic=not args.stochastic,
+            deterministic=not args.stochastic, joint_noise=args.joint_noise,
         )  # fmt: skip
         rows, summary = compare.compare(args.run_dirs, ec, args.out)
     except (ValueError, FileNotFoundError) as e:

@@ -35,12 +35,17 @@ def main(argv: list[str] | None = None) -> dict:
         "--backend", choices=physics.BACKENDS, default="auto",
         help="physics to evaluate under, whichever trained the policy (default auto)",
     )  # fmt: skip
+    p.add_argument(
+        "--joint-noise", type=float, default=EvalConfig.joint_noise, metavar="RAD",
+        help="joint-angle noise at each episode's start, so that a deterministic "
+        "policy's episodes differ (default %(default)s; 0: one episode repeated)",
+    )  # fmt: skip
     args = p.parse_args(argv)
     try:
         ec = EvalConfig(
             scenario=args.scenario, payload_mass=args.payload_mass, forward_speed=args.speed,
             yaw_rate=args.yaw_rate, level=args.level, episodes=args.episodes, seed=args.seed,
-            backend=args.backend, deterministic=not args.stochastic,
+            backend=args.backend, deterministic=not args.stochastic, joint_noise=args.joint_noise,
         )  # fmt: skip
         summary = evaluate(args.run_dir, ec, video=not args.no_video)
     except (ValueError, FileNotFoundError) as e:

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from quadteam import physics, results
+from quadteam.evaluate import EvalConfig
 from quadteam.sweep import SweepConfig, sweep
 
 
@@ -30,6 +31,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--backend", choices=physics.BACKENDS, default="auto")
     p.add_argument("--name", default="sweep", help="file stem under RUN_DIR/sweep/")
     p.add_argument("--stochastic", action="store_true", help="sample the policy's noise")
+    p.add_argument(
+        "--joint-noise", type=float, default=EvalConfig.joint_noise, metavar="RAD",
+        help="joint-angle noise at each episode's start, so that a deterministic "
+        "policy's episodes differ (default %(default)s; 0: one episode repeated)",
+    )  # fmt: skip
     args = p.parse_args(argv)
     try:
         sc = SweepConfig(
@@ -38,6 +44,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             yaw_rates=tuple(args.yaw_rates) if args.yaw_rates else (None,),
             scenario=args.scenario, level=args.level, episodes=args.episodes, seed=args.seed,
             backend=args.backend, name=args.name, deterministic=not args.stochastic,
+            joint_noise=args.joint_noise,
         )  # fmt: skip
         rows = sweep(args.run_dir, sc)
     except (ValueError, FileNotFoundError) as e:

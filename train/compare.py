@@ -14,8 +14,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from quadteam import compare, physics, results
+from quadteam import compare, results
 from quadteam.evaluate import EvalConfig
+from train.evaluate import add_rollout_args
 
 
 def main(argv: list[str] | None = None) -> tuple[list[dict], dict]:
@@ -25,15 +26,7 @@ def main(argv: list[str] | None = None) -> tuple[list[dict], dict]:
     p.add_argument("--payload-mass", type=float, default=8.0)
     p.add_argument("--speed", type=float, default=0.75, help="commanded forward speed (m/s)")
     p.add_argument("--scenario", default=None)
-    p.add_argument("--episodes", type=int, default=16)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--backend", choices=physics.BACKENDS, default="auto")
-    p.add_argument("--stochastic", action="store_true", help="sample the policy's noise")
-    p.add_argument(
-        "--joint-noise", type=float, default=EvalConfig.joint_noise, metavar="RAD",
-        help="joint-angle noise at each episode's start, so that a deterministic "
-        "policy's episodes differ (default %(default)s; 0: one episode repeated)",
-    )  # fmt: skip
+    add_rollout_args(p)
     args = p.parse_args(argv)
     if args.out.suffix:
         raise SystemExit(f"error: --out {args.out} is a file stem (no suffix): OUT.csv, OUT.png")

@@ -16,17 +16,11 @@ from quadteam import physics
 from quadteam.evaluate import EvalConfig, evaluate
 
 
-def main(argv: list[str] | None = None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("run_dir", type=Path)
-    p.add_argument("--scenario", default=None)
-    p.add_argument("--payload-mass", type=float, default=None)
-    p.add_argument("--speed", type=float, default=None, help="commanded forward speed (m/s)")
-    p.add_argument("--yaw-rate", type=float, default=None, help="commanded yaw rate (rad/s)")
-    p.add_argument("--level", type=int, default=None, help="terrain level (zScale / 0.05)")
+def add_rollout_args(p: argparse.ArgumentParser) -> None:
+    """How each evaluation rolls out, the same flags for evaluate, sweep and compare:
+    ``--episodes``, ``--seed``, ``--backend``, ``--stochastic``, ``--joint-noise``."""
     p.add_argument("--episodes", type=int, default=16)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-video", action="store_true")
     p.add_argument(
         "--stochastic", action="store_true",
         help="sample the policy's noise as in training (default: act with its mean)",
@@ -40,6 +34,18 @@ def main(argv: list[str] | None = None) -> dict:
         help="joint-angle noise at each episode's start, so that a deterministic "
         "policy's episodes differ (default %(default)s; 0: one episode repeated)",
     )  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--scenario", default=None)
+    p.add_argument("--payload-mass", type=float, default=None)
+    p.add_argument("--speed", type=float, default=None, help="commanded forward speed (m/s)")
+    p.add_argument("--yaw-rate", type=float, default=None, help="commanded yaw rate (rad/s)")
+    p.add_argument("--level", type=int, default=None, help="terrain level (zScale / 0.05)")
+    p.add_argument("--no-video", action="store_true")
+    add_rollout_args(p)
     args = p.parse_args(argv)
     try:
         ec = EvalConfig(

@@ -13,9 +13,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from quadteam import physics, results
-from quadteam.evaluate import EvalConfig
+from quadteam import results
 from quadteam.sweep import SweepConfig, sweep
+from train.evaluate import add_rollout_args
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -26,16 +26,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--yaw-rates", type=float, nargs="+", default=None)
     p.add_argument("--scenario", default=None)
     p.add_argument("--level", type=int, default=None, help="terrain level (zScale / 0.05)")
-    p.add_argument("--episodes", type=int, default=16)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--backend", choices=physics.BACKENDS, default="auto")
     p.add_argument("--name", default="sweep", help="file stem under RUN_DIR/sweep/")
-    p.add_argument("--stochastic", action="store_true", help="sample the policy's noise")
-    p.add_argument(
-        "--joint-noise", type=float, default=EvalConfig.joint_noise, metavar="RAD",
-        help="joint-angle noise at each episode's start, so that a deterministic "
-        "policy's episodes differ (default %(default)s; 0: one episode repeated)",
-    )  # fmt: skip
+    add_rollout_args(p)
     args = p.parse_args(argv)
     try:
         sc = SweepConfig(

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from quadteam.fileio import atomic_path
-from quadteam.ppo.runner import CONFIG_FILE, METRICS_FILE, read_metrics
+from quadteam.ppo.runner import CONFIG_FILE, METRICS_FILE, metrics_path, read_metrics
 
 
 def find_run(run_dir: str | os.PathLike | None = None, root: str = "runs") -> Path:
@@ -29,11 +29,11 @@ def find_run(run_dir: str | os.PathLike | None = None, root: str = "runs") -> Pa
 
 
 def load_metrics(run_dir: Path) -> dict[str, np.ndarray]:
-    """Every scalar metric of ``metrics.jsonl`` as an array over logged iterations.
+    """Every scalar metric of ``metrics.jsonl`` (or ``.gz``) as an array over logged iterations.
 
     A torn last line (the run was killed while writing it) is skipped.
     """
-    if not (Path(run_dir) / METRICS_FILE).exists():
+    if metrics_path(run_dir) is None:
         raise FileNotFoundError(f"{Path(run_dir) / METRICS_FILE} is missing")
     rows = read_metrics(run_dir)
     keys = sorted({k for r in rows for k, v in r.items() if isinstance(v, int | float)})

@@ -250,6 +250,34 @@ def test_a_torn_last_metrics_line_is_skipped(tmp_path):
         results.load_metrics(tmp_path)
 
 
+def test_gzipped_metrics_read_alike_and_a_resume_unpacks_them(three_checkpoints, tmp_path):
+    import gzip
+    import shutil
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(three_checkpoints, run_dir)
+    plain = run_dir / "metrics.jsonl"
+    rows, loaded = runner.read_metrics(run_dir), results.load_metrics(run_dir)
+    (run_dir / "metrics.jsonl.gz").write_bytes(gzip.compress(plain.read_bytes()))
+    with pytest.raises(ValueError, match="both metrics.jsonl and metrics.jsonl.gz"):
+        runner.read_metrics(run_dir)  # two copies could disagree: neither is picked silently
+    plain.unlink()  # a finished run as kept in the repository
+    assert runner.read_metrics(run_dir) == rows
+    assert results.load_metrics(run_dir).keys() == loaded.keys()
+    np.testing.assert_array_equal(results.load_metrics(run_dir)["env_steps"], loaded["env_steps"])
+    with pytest.raises(SystemExit, match=r"already holds a run \(metrics.jsonl.gz\)"):
+        train_cli.main([*TINY, "--num_iterations", "1", "--run-dir", str(run_dir)])
+    train_cli.main(["--resume", str(run_dir), "--num_iterations", "4", "--no-progress"])
+    assert not (run_dir / "metrics.jsonl.gz").exists()  # unpacked, then appended to
+    assert [r["env_steps"] for r in runner.read_metrics(run_dir)] == [20 * i for i in range(1, 5)]
+
+
+def test_a_damaged_gzipped_metrics_file_is_named(tmp_path):
+    (tmp_path / "metrics.jsonl.gz").write_bytes(b"not gzip at all")
+    with pytest.raises(ValueError, match="metrics.jsonl.gz: not readable as gzipped"):
+        results.load_metrics(tmp_path)
+
+
 def test_a_fresh_run_refuses_a_directory_with_only_checkpoints(tmp_path):
     run_dir = tmp_path / "run"
     (run_dir / "checkpoints" / "7").mkdir(parents=True)

@@ -3,7 +3,9 @@
 A run directory holds::
 
     config.json        the scenario and trainer configs (enough to rebuild the run)
-    metrics.jsonl      one JSON object per logged iteration
+    metrics.jsonl      one JSON object per logged iteration (a finished run kept in
+                       the repository may hold it gzipped, metrics.jsonl.gz: read
+                       alike, and unpacked again if the run is resumed)
     tb/                the same metrics for TensorBoard
     checkpoints/       orbax checkpoints of the whole training state
     policy.npz         the final policy trees and observation statistics
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import fcntl
+import gzip
 import hashlib
 import io
 import json
@@ -44,6 +47,7 @@ from quadteam.ppo.train import TrainConfig, TrainState, make_train
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.jsonl"
+METRICS_ARCHIVE = METRICS_FILE + ".gz"
 POLICY_FILE = "policy.npz"
 LOCK_FILE = ".lock"
 CHECKPOINT_DIR = "checkpoints"
@@ -255,12 +259,24 @@ def claim(run_dir: Path):
     return f
 
 
+def metrics_path(run_dir: Path) -> Path | None:
+    """The run's metrics file, ``metrics.jsonl`` or its gzipped ``metrics.jsonl.gz``; None if neither."""
+    plain, packed = Path(run_dir) / METRICS_FILE, Path(run_dir) / METRICS_ARCHIVE
+    if plain.exists() and packed.exists():
+        raise ValueError(f"{run_dir} holds both {METRICS_FILE} and {METRICS_ARCHIVE}: keep one")
+    return plain if plain.exists() else packed if packed.exists() else None
+
+
 def read_metrics(run_dir: Path) -> list[dict[str, Any]]:
-    """The rows of ``metrics.jsonl``, skipping a torn last line (a run killed mid-write)."""
-    path = Path(run_dir) / METRICS_FILE
-    if not path.exists():
+    """The rows of ``metrics.jsonl`` (or ``.gz``), skipping a torn last line (a run killed mid-write)."""
+    path = metrics_path(run_dir)
+    if path is None:
         return []
-    lines = [x for x in path.read_text().splitlines() if x.strip()]
+    try:
+        text = gzip.decompress(path.read_bytes()).decode() if path.suffix == ".gz" else path.read_text()
+    except (OSError, EOFError) as e:  # gzip.BadGzipFile is an OSError
+        raise ValueError(f"{path}: not readable as gzipped JSON lines ({e})") from None
+    lines = [x for x in text.splitlines() if x.strip()]
     rows = []
     for i, line in enumerate(lines):
         try:
@@ -276,19 +292,21 @@ def truncate_metrics(run_dir: Path, iteration: int) -> None:
     """Keeps the rows of iterations <= ``iteration`` (and drops a torn last line).
 
     A run killed after logging but before its next checkpoint would otherwise
-    log those iterations twice when resumed from that checkpoint.
+    log those iterations twice when resumed from that checkpoint.  A gzipped
+    file is unpacked: the resumed run appends to ``metrics.jsonl``.
     """
-    path = Path(run_dir) / METRICS_FILE
-    if not path.exists():
+    if metrics_path(run_dir) is None:
         return
     rows = [r for r in read_metrics(run_dir) if r.get("iteration", 0) <= iteration]
-    atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in rows))
+    atomic_write_text(Path(run_dir) / METRICS_FILE, "".join(json.dumps(r) + "\n" for r in rows))
+    (Path(run_dir) / METRICS_ARCHIVE).unlink(missing_ok=True)
 
 
 def _holds_a_run(run_dir: Path) -> str | None:
     """What in ``run_dir`` a fresh run would clobber, or None."""
-    if (run_dir / METRICS_FILE).exists():
-        return METRICS_FILE
+    for name in (METRICS_FILE, METRICS_ARCHIVE):
+        if (run_dir / name).exists():
+            return name
     ckpt = run_dir / CHECKPOINT_DIR
     if ckpt.is_dir() and any(ckpt.iterdir()):
         return f"{CHECKPOINT_DIR}/"

@@ -42,7 +42,8 @@ def run_row(run_dir: Path, summary: dict) -> dict:
     iteration = env_steps = None
     try:
         rows = runner.read_metrics(run_dir)
-    except (OSError, ValueError):
+    except (OSError, ValueError) as e:  # the evaluation still stands; the budget is unknown
+        print(f"warning: {run_dir}: no iteration or env-step count ({e})", flush=True)
         rows = []
     if rows:
         iteration, env_steps = rows[-1].get("iteration"), rows[-1].get("env_steps")

@@ -34,7 +34,7 @@ def load_metrics(run_dir: Path) -> dict[str, np.ndarray]:
     A torn last line (the run was killed while writing it) is skipped.
     """
     if metrics_path(run_dir) is None:
-        raise FileNotFoundError(f"{Path(run_dir) / METRICS_FILE} is missing")
+        raise FileNotFoundError(f"{Path(run_dir) / METRICS_FILE} (or .gz) is missing")
     rows = read_metrics(run_dir)
     keys = sorted({k for r in rows for k, v in r.items() if isinstance(v, int | float)})
     return {k: np.array([r.get(k, np.nan) for r in rows], dtype=float) for k in keys}

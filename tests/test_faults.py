@@ -272,10 +272,45 @@ def test_gzipped_metrics_read_alike_and_a_resume_unpacks_them(three_checkpoints,
     assert [r["env_steps"] for r in runner.read_metrics(run_dir)] == [20 * i for i in range(1, 5)]
 
 
-def test_a_damaged_gzipped_metrics_file_is_named(tmp_path):
-    (tmp_path / "metrics.jsonl.gz").write_bytes(b"not gzip at all")
+def _damaged_gzip(how: str) -> bytes:
+    import gzip
+
+    data = bytearray(gzip.compress(b"".join(b'{"iteration": %d}\n' % i for i in range(200))))
+    if how == "header":
+        return b"not gzip at all"
+    if how == "truncated":
+        return bytes(data[: len(data) // 2])
+    data[len(data) // 2] ^= 0xFF  # inside the deflate stream: zlib's own error
+    return bytes(data)
+
+
+@pytest.mark.parametrize("how", ["header", "truncated", "flipped"])
+def test_a_damaged_gzipped_metrics_file_is_named(tmp_path, how):
+    (tmp_path / "metrics.jsonl.gz").write_bytes(_damaged_gzip(how))
     with pytest.raises(ValueError, match="metrics.jsonl.gz: not readable as gzipped"):
         results.load_metrics(tmp_path)
+
+
+def test_a_resume_killed_while_unpacking_resumes_and_differing_copies_refuse_it(
+    three_checkpoints, tmp_path
+):
+    import gzip
+    import shutil
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(three_checkpoints, run_dir)
+    plain = run_dir / "metrics.jsonl"
+    lines = plain.read_text().splitlines(keepends=True)
+    (run_dir / "metrics.jsonl.gz").write_bytes(gzip.compress("".join(lines).encode()))
+    before = (run_dir / "config.json").read_text()
+    plain.write_text(lines[1])  # not a prefix of the archive: which to keep is the user's call
+    with pytest.raises(SystemExit, match="both metrics.jsonl and metrics.jsonl.gz and they differ"):
+        train_cli.main(["--resume", str(run_dir), "--num_iterations", "4", "--no-progress"])
+    assert (run_dir / "config.json").read_text() == before  # refused before anything was written
+    plain.write_text("".join(lines[:2]))  # unpacked to checkpoint 2, killed before the archive went
+    train_cli.main(["--resume", str(run_dir), "--num_iterations", "4", "--no-progress"])
+    assert not (run_dir / "metrics.jsonl.gz").exists()
+    assert [r["env_steps"] for r in runner.read_metrics(run_dir)] == [20 * i for i in range(1, 5)]
 
 
 def test_a_fresh_run_refuses_a_directory_with_only_checkpoints(tmp_path):

@@ -210,7 +210,7 @@ def _run(env, cfg, run_dir: Path, resume: bool, args, time_limit=None, init=None
         )  # fmt: skip
     except (
         FileExistsError, CheckpointError, runner.TrainingDiverged,
-        runner.RunDirInUse, runner.WarmStartMismatch,
+        runner.RunDirInUse, runner.WarmStartMismatch, runner.MetricsUnreadable,
     ) as e:  # fmt: skip
         raise SystemExit(f"error: {e}") from None
     except runner.TrainingInterrupted as e:

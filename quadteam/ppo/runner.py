@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import fcntl
 import gzip
+import zlib
 import hashlib
 import io
 import json
@@ -57,6 +58,10 @@ _STATS_KEYS = ("normalizer/mean", "normalizer/var", "normalizer/count")
 
 class TrainingDiverged(RuntimeError):
     """The loss became non-finite."""
+
+
+class MetricsUnreadable(ValueError):
+    """A run's metrics file is damaged, or two copies of it disagree."""
 
 
 class RunDirInUse(RuntimeError):
@@ -263,19 +268,20 @@ def metrics_path(run_dir: Path) -> Path | None:
     """The run's metrics file, ``metrics.jsonl`` or its gzipped ``metrics.jsonl.gz``; None if neither."""
     plain, packed = Path(run_dir) / METRICS_FILE, Path(run_dir) / METRICS_ARCHIVE
     if plain.exists() and packed.exists():
-        raise ValueError(f"{run_dir} holds both {METRICS_FILE} and {METRICS_ARCHIVE}: keep one")
+        raise MetricsUnreadable(
+            f"{run_dir} holds both {METRICS_FILE} and {METRICS_ARCHIVE}: keep one"
+        )
     return plain if plain.exists() else packed if packed.exists() else None
 
 
-def read_metrics(run_dir: Path) -> list[dict[str, Any]]:
-    """The rows of ``metrics.jsonl`` (or ``.gz``), skipping a torn last line (a run killed mid-write)."""
-    path = metrics_path(run_dir)
-    if path is None:
-        return []
+def _read_rows(path: Path) -> list[dict[str, Any]]:
+    """One metrics file's rows, skipping a torn last line (a run killed mid-write)."""
+    packed = path.suffix == ".gz"
     try:
-        text = gzip.decompress(path.read_bytes()).decode() if path.suffix == ".gz" else path.read_text()
-    except (OSError, EOFError) as e:  # gzip.BadGzipFile is an OSError
-        raise ValueError(f"{path}: not readable as gzipped JSON lines ({e})") from None
+        text = gzip.decompress(path.read_bytes()).decode() if packed else path.read_text()
+    except (OSError, EOFError, zlib.error, UnicodeDecodeError) as e:  # BadGzipFile: an OSError
+        what = "gzipped JSON lines" if packed else "text"
+        raise MetricsUnreadable(f"{path}: not readable as {what} ({e})") from None
     lines = [x for x in text.splitlines() if x.strip()]
     rows = []
     for i, line in enumerate(lines):
@@ -284,7 +290,32 @@ def read_metrics(run_dir: Path) -> list[dict[str, Any]]:
         except json.JSONDecodeError:
             if i == len(lines) - 1:
                 break  # only the last line can be half-written; anything else is damage
-            raise ValueError(f"{path}: line {i + 1} is not JSON") from None
+            raise MetricsUnreadable(f"{path}: line {i + 1} is not JSON") from None
+    return rows
+
+
+def read_metrics(run_dir: Path) -> list[dict[str, Any]]:
+    """The rows of ``metrics.jsonl`` (or ``.gz``), skipping a torn last line (a run killed mid-write)."""
+    path = metrics_path(run_dir)
+    return [] if path is None else _read_rows(path)
+
+
+def resume_metrics(run_dir: Path) -> list[dict[str, Any]]:
+    """The rows a resumed run continues, checked before anything is written.
+
+    Like :func:`read_metrics`, but both files may be there when an earlier
+    resume was killed while unpacking the archive: then ``metrics.jsonl``
+    must hold a prefix of the archive's rows, and the archive's are used.
+    """
+    plain, packed = Path(run_dir) / METRICS_FILE, Path(run_dir) / METRICS_ARCHIVE
+    if not (plain.exists() and packed.exists()):
+        return read_metrics(run_dir)
+    rows, partial = _read_rows(packed), _read_rows(plain)
+    if rows[: len(partial)] != partial:
+        raise MetricsUnreadable(
+            f"{run_dir} holds both {METRICS_FILE} and {METRICS_ARCHIVE} and they differ: "
+            "keep the one the run should continue"
+        )
     return rows
 
 
@@ -293,13 +324,15 @@ def truncate_metrics(run_dir: Path, iteration: int) -> None:
 
     A run killed after logging but before its next checkpoint would otherwise
     log those iterations twice when resumed from that checkpoint.  A gzipped
-    file is unpacked: the resumed run appends to ``metrics.jsonl``.
+    file is unpacked (written whole, then the archive removed): the resumed
+    run appends to ``metrics.jsonl``.
     """
-    if metrics_path(run_dir) is None:
+    run_dir = Path(run_dir)
+    if not ((run_dir / METRICS_FILE).exists() or (run_dir / METRICS_ARCHIVE).exists()):
         return
-    rows = [r for r in read_metrics(run_dir) if r.get("iteration", 0) <= iteration]
-    atomic_write_text(Path(run_dir) / METRICS_FILE, "".join(json.dumps(r) + "\n" for r in rows))
-    (Path(run_dir) / METRICS_ARCHIVE).unlink(missing_ok=True)
+    rows = [r for r in resume_metrics(run_dir) if r.get("iteration", 0) <= iteration]
+    atomic_write_text(run_dir / METRICS_FILE, "".join(json.dumps(r) + "\n" for r in rows))
+    (run_dir / METRICS_ARCHIVE).unlink(missing_ok=True)
 
 
 def _holds_a_run(run_dir: Path) -> str | None:
@@ -479,6 +512,8 @@ def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from) -
             f"{run_dir} already holds a run ({found}); pass --resume to continue it "
             "or choose another --run-dir"
         )
+    if resume:  # damaged metrics refuse the resume before config.json is rewritten
+        resume_metrics(run_dir)
     trainer = make_train(env, cfg)
     if init_from is not None:  # before anything is written: a refusal leaves nothing
         init_from.check(env, cfg, trainer)

@@ -3,7 +3,9 @@
 ``compare([run, ...], EvalConfig(payload_mass=8, forward_speed=0.75))``
 evaluates each run's final policy (:func:`quadteam.evaluate.evaluate`, which
 writes the trajectory under that run's ``eval/``), makes one row per run
-(its layout, seed and training budget beside the evaluation's numbers) and
+(its layout, seed and training budget beside the evaluation's numbers: the
+run's own ``env_steps`` and, for a run fine-tuned from another, the whole
+``total_env_steps`` back to training from scratch) and
 one summary per layout over its runs (mean, standard deviation, min and max
 over seeds of the joint jerk, knee similarity, falls and speed).  The paper's
 Fig. 8 claim, decentralized policies move more smoothly than a centralized
@@ -31,9 +33,30 @@ from quadteam.sweep import COLUMNS as SWEEP_COLUMNS
 from quadteam.sweep import row as sweep_row
 from quadteam.sweep import write_table
 
-COLUMNS = ("run", "layout", "seed", "iteration", "env_steps", *SWEEP_COLUMNS)
+COLUMNS = ("run", "layout", "seed", "iteration", "env_steps", "total_env_steps", *SWEEP_COLUMNS)
 # The numbers each layout's summary aggregates over its runs.
 AGGREGATED = ("joint_jerk", "knee_similarity", "falls", "mean_forward_speed", "speed_rms_error")
+
+
+def total_env_steps(run_dir: Path, own: int | None, _depth: int = 0) -> int | None:
+    """The policy's whole budget: the run's own ``env_steps`` plus, for a run
+    fine-tuned with ``--init-from``, its source's (from ``init_from.json``,
+    followed back through sources that were themselves fine-tuned, where
+    their directories are still where the record says).  None if unknown."""
+    record = Path(run_dir) / runner.INIT_FILE
+    if own is None or not record.is_file():
+        return own
+    try:
+        info = json.loads(record.read_text())
+        source, source_dir = info["source_env_steps"], Path(info["policy"]).parent
+    except (OSError, ValueError, KeyError, TypeError):
+        return None  # a record that says nothing usable: the budget is not known
+    if source is None:
+        return None
+    if _depth < 16 and (source_dir / runner.INIT_FILE).is_file():
+        before = total_env_steps(source_dir, source, _depth + 1)  # source counts its own only
+        return None if before is None else own + before
+    return own + source
 
 
 def run_row(run_dir: Path, summary: dict) -> dict:
@@ -53,6 +76,7 @@ def run_row(run_dir: Path, summary: dict) -> dict:
         "seed": train_cfg.seed,
         "iteration": iteration,
         "env_steps": env_steps,
+        "total_env_steps": total_env_steps(run_dir, env_steps),
         **sweep_row(summary),
     }
 
@@ -80,6 +104,7 @@ def summarize(rows: list[dict]) -> dict[str, dict[str, Any]]:
             "runs": len(mine),
             "seeds": [r["seed"] for r in mine],
             "env_steps": [r["env_steps"] for r in mine],
+            "total_env_steps": [r.get("total_env_steps") for r in mine],
             "walking_runs": len(walking),
             **{k: _stats([r.get(k) for r in mine]) for k in AGGREGATED},
             "joint_jerk_walking": _stats([r.get("joint_jerk") for r in walking]),

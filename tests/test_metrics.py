@@ -119,3 +119,29 @@ def test_layout_summary_aggregates_over_runs_and_apart_over_walking_ones():
     assert c["speed_rms_error"]["n"] == 1 and c["speed_rms_error"]["mean"] == 0.1
     none = compare.summarize([r("shared", 0, 16, None, knee=None)])["shared"]
     assert none["joint_jerk"] == {"mean": None, "std": None, "min": None, "max": None, "n": 0}
+
+
+def test_a_fine_tuned_runs_budget_counts_its_sources_back_to_the_first(tmp_path):
+    import json
+
+    def run(name, source=None, source_steps=None):
+        d = tmp_path / name
+        d.mkdir()
+        if source is not None:
+            record = {"policy": str(tmp_path / source / "policy.npz"), "source_env_steps": source_steps}
+            (d / "init_from.json").write_text(json.dumps(record))
+        return d
+
+    scratch, tuned = run("scratch"), run("tuned", "scratch", 600)
+    again = run("again", "tuned", 50)  # tuned's own 50 steps; its source's 600 before them
+    assert compare.total_env_steps(scratch, 600) == 600
+    assert compare.total_env_steps(tuned, 50) == 650
+    assert compare.total_env_steps(again, 7) == 657
+    moved = run("moved", "gone", 600)  # the source's directory is not where the record says
+    assert compare.total_env_steps(moved, 50) == 650
+    unknown = run("unknown", "scratch", None)  # a source older than its iteration record
+    assert compare.total_env_steps(unknown, 50) is None
+    assert compare.total_env_steps(run("later", "unknown", 50), 5) is None
+    (run("broken") / "init_from.json").write_text("{not json")
+    assert compare.total_env_steps(tmp_path / "broken", 50) is None
+    assert compare.total_env_steps(tuned, None) is None

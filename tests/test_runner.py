@@ -238,6 +238,7 @@ def test_compare_tabulates_runs_with_their_layout_seed_and_budget(runs, tmp_path
     assert [r["run"] for r in rows] == [str(whole), str(cut)]
     assert rows[0]["layout"] == "decentralized" and rows[0]["seed"] == 0
     assert (rows[0]["iteration"], rows[0]["env_steps"]) == (last["iteration"], last["env_steps"])
+    assert rows[0]["total_env_steps"] == last["env_steps"]  # trained from scratch: its own
     assert all(r["episodes"] == 2 and r["payload_mass"] == 8.0 for r in rows)
     assert all((Path(r["run"]) / "eval" / r["trajectory"]).exists() for r in rows)
     s = summary["decentralized"]
@@ -249,7 +250,7 @@ def test_compare_tabulates_runs_with_their_layout_seed_and_budget(runs, tmp_path
     # The resumed run ends where the whole one does: the same policy, the same numbers.
     assert rows[0]["joint_jerk"] == pytest.approx(rows[1]["joint_jerk"], rel=1e-6)
     header = out.with_suffix(".csv").read_text().splitlines()[0].split(",")
-    assert header[:5] == ["run", "layout", "seed", "iteration", "env_steps"]
+    assert header[:6] == ["run", "layout", "seed", "iteration", "env_steps", "total_env_steps"]
     with pytest.raises(SystemExit, match="file stem"):
         compare_cli.main([str(whole), "--out", str(tmp_path / "fig8.png")])
     with pytest.raises(SystemExit, match="not a run directory"):

@@ -128,7 +128,8 @@ def test_a_fine_tuned_runs_budget_counts_its_sources_back_to_the_first(tmp_path)
         d = tmp_path / name
         d.mkdir()
         if source is not None:
-            record = {"policy": str(tmp_path / source / "policy.npz"), "source_env_steps": source_steps}
+            record = {"policy": str(tmp_path / source / "policy.npz"),
+                      "source_env_steps": source_steps}  # fmt: skip
             (d / "init_from.json").write_text(json.dumps(record))
         return d
 

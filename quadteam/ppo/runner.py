@@ -23,7 +23,6 @@ from __future__ import annotations
 import dataclasses
 import fcntl
 import gzip
-import zlib
 import hashlib
 import io
 import json
@@ -33,6 +32,7 @@ import signal
 import threading
 import time
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -265,7 +265,7 @@ def claim(run_dir: Path):
 
 
 def metrics_path(run_dir: Path) -> Path | None:
-    """The run's metrics file, ``metrics.jsonl`` or its gzipped ``metrics.jsonl.gz``; None if neither."""
+    """The run's metrics file: ``metrics.jsonl``, its gzipped ``metrics.jsonl.gz``, or None."""
     plain, packed = Path(run_dir) / METRICS_FILE, Path(run_dir) / METRICS_ARCHIVE
     if plain.exists() and packed.exists():
         raise MetricsUnreadable(
@@ -295,7 +295,7 @@ def _read_rows(path: Path) -> list[dict[str, Any]]:
 
 
 def read_metrics(run_dir: Path) -> list[dict[str, Any]]:
-    """The rows of ``metrics.jsonl`` (or ``.gz``), skipping a torn last line (a run killed mid-write)."""
+    """The rows of ``metrics.jsonl`` (or ``.gz``), skipping a torn last line (killed mid-write)."""
     path = metrics_path(run_dir)
     return [] if path is None else _read_rows(path)
 

@@ -131,6 +131,9 @@ def evaluate(run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True) -
         "joint_noise": ec.joint_noise,
         "episodes": ec.episodes,
         "falls": int(np.sum(~survived)),
+        # What the count says about the rate: 0 in 16 still allows 21 %.
+        "fall_rate_95ci": list(metrics.fall_rate_interval(int(np.sum(~survived)), ec.episodes)),
+        "fall_times_s": [round(t, 3) for t in metrics.fall_times(alive, dt)],
         "window_s": list(ec.window),
         "mean_forward_speed": float(np.sum(speed * mask) / max(np.sum(mask), 1)),
         "mean_yaw_rate": float(np.sum(traj["yaw_rate"][window] * mask) / max(np.sum(mask), 1)),

@@ -13,6 +13,9 @@ Times are in seconds; ``dt`` is the control period.
   and oscillation over a window (seconds 2-4 by default).
 * :func:`mean_squared_jerk`, :func:`knee_similarity`: Fig. 8's smoothness and
   how alike the agents' knee trajectories are.
+* :func:`fall_times`, :func:`fall_rate_interval`: when the episodes that
+  ended early ended, and what a count of falls in ``N`` episodes says about
+  the fall rate (16 episodes without a fall still allow a rate of 21 %).
 """
 
 from __future__ import annotations
@@ -144,6 +147,37 @@ def knee_similarity(knee_angles: np.ndarray, alive: np.ndarray) -> np.ndarray:
         iu = np.triu_indices(k.shape[2], 1)
         out[n] = np.nanmean(c[iu])
     return out
+
+
+def fall_times(alive: np.ndarray, dt: float) -> list[float]:
+    """The end times (s) of the episodes that ended before the last step, sorted.
+
+    An episode that ran to the end is not listed; one that ended on step
+    ``t`` (``alive`` 0 from there) ended at ``t * dt``.
+    """
+    alive = np.asarray(alive) > 0
+    lengths = alive.sum(axis=0)
+    return sorted(float(n) * dt for n in lengths[lengths < alive.shape[0]])
+
+
+def fall_rate_interval(falls: int, episodes: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Exact (Clopper-Pearson) two-sided interval for a fall rate of ``falls / episodes``.
+
+    Binomial, each episode an independent trial (drawn starts).  With no
+    fall the lower end is 0 and the upper ``1 - (alpha / 2) ** (1 / N)``.
+    """
+    from scipy.stats import beta
+
+    if not (isinstance(episodes, int | np.integer) and episodes > 0):
+        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    if not (0 <= falls <= episodes):
+        raise ValueError(f"falls must lie in [0, episodes={episodes}], got {falls!r}")
+    if not (0.0 < confidence < 1.0):
+        raise ValueError(f"confidence must lie in (0, 1), got {confidence!r}")
+    alpha = 1.0 - confidence
+    lo = 0.0 if falls == 0 else float(beta.ppf(alpha / 2, falls, episodes - falls + 1))
+    hi = 1.0 if falls == episodes else float(beta.ppf(1 - alpha / 2, falls + 1, episodes - falls))
+    return lo, hi
 
 
 def episode_events(events: dict[str, np.ndarray], episodes: int) -> dict[str, float]:

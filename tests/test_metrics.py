@@ -97,6 +97,41 @@ def test_events_per_episode():
     }
 
 
+def test_fall_times_are_the_ends_of_the_episodes_that_ended_early():
+    alive = np.ones((10, 3))
+    alive[4:, 0] = 0  # ended on step 4
+    alive[7:, 2] = 0
+    assert metrics.fall_times(alive, 0.01) == pytest.approx([0.04, 0.07])
+    assert metrics.fall_times(np.ones((10, 2)), 0.01) == []
+
+
+def test_fall_rate_interval_is_the_exact_binomial_one():
+    # No fall: [0, 1 - (alpha/2)^(1/N)]; all falls: the mirror image.
+    lo, hi = metrics.fall_rate_interval(0, 16)
+    assert lo == 0.0 and hi == pytest.approx(1 - 0.025 ** (1 / 16))
+    lo, hi = metrics.fall_rate_interval(16, 16)
+    assert hi == 1.0 and lo == pytest.approx(0.025 ** (1 / 16))
+    # Inside: the ends are where the binomial tail reaches alpha / 2.
+    from scipy.stats import binom
+
+    lo, hi = metrics.fall_rate_interval(6, 64)
+    assert lo < 6 / 64 < hi
+    assert binom.sf(5, 64, lo) == pytest.approx(0.025, rel=1e-6)  # P(X >= 6 | lo)
+    assert binom.cdf(6, 64, hi) == pytest.approx(0.025, rel=1e-6)  # P(X <= 6 | hi)
+    # More episodes, the same rate: a narrower interval.
+    lo4, hi4 = metrics.fall_rate_interval(24, 256)
+    assert hi4 - lo4 < hi - lo
+
+
+@pytest.mark.parametrize(
+    "falls,episodes,confidence",
+    [(-1, 16, 0.95), (17, 16, 0.95), (0, 0, 0.95), (0, 16, 1.0), (0, 16, 0.0), (0, 16.0, 0.95)],
+)
+def test_fall_rate_interval_names_bad_input(falls, episodes, confidence):
+    with pytest.raises(ValueError, match="falls|episodes|confidence"):
+        metrics.fall_rate_interval(falls, episodes, confidence)
+
+
 def test_layout_summary_aggregates_over_runs_and_apart_over_walking_ones():
     def r(layout, seed, falls, jerk, knee=0.5, speed=0.6, rms=0.1):
         return {"layout": layout, "seed": seed, "env_steps": 100, "falls": falls,

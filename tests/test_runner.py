@@ -16,6 +16,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 import pytest
 
+from quadteam import metrics
 from quadteam.evaluate import EvalConfig, evaluate
 from quadteam.ppo import checkpoint, runner
 from train import compare as compare_cli
@@ -200,6 +201,11 @@ def test_evaluation_writes_trajectory_and_summary(evaluated):
         assert f["forward_speed"].shape == (400, 2)
         assert f["joint_angles"].shape == (400, 2, 4, 12)
         assert f["alive"].shape == (400, 2)
+        # The summary's fall times and rate interval are those of the saved mask.
+        assert summary["fall_times_s"] == pytest.approx(metrics.fall_times(f["alive"], f["dt"]))
+    assert len(summary["fall_times_s"]) == summary["falls"]
+    lo, hi = summary["fall_rate_95ci"]
+    assert lo <= summary["falls"] / 2 <= hi
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,7 @@ import jax.numpy as jp
 import mujoco
 import numpy as np
 
-from quadteam import metrics, physics
+from quadteam import metrics, physics, rewards, spatial
 from quadteam.config import load_scenario
 from quadteam.env import TeamEnv
 from quadteam.fileio import atomic_savez_compressed, atomic_write_text
@@ -177,6 +177,14 @@ def tracking_metrics(traj: dict, command, dt: float, window: tuple[float, float]
     # (0.02) is below the payload's sway at a walking gait.
     settle_w = metrics.settling_time(yaw, w_cmd, alive, dt, min_band=0.05)
     jerk = metrics.mean_squared_jerk(traj["joint_angles"], alive, dt)  # [N, A]
+    # |psi_i - psi_p| (rad) over the window, per episode and agent: [N, A].
+    yaw_err = np.stack(
+        [
+            metrics.window_mean(traj["agent_yaw_error"][..., a], alive, dt, window)
+            for a in range(traj["agent_yaw_error"].shape[-1])
+        ],
+        axis=-1,
+    )
 
     def mean(x):
         x = np.asarray(x, float)
@@ -192,6 +200,8 @@ def tracking_metrics(traj: dict, command, dt: float, window: tuple[float, float]
         "yaw_rate_settled": int(np.sum(np.isfinite(settle_w))),
         "yaw_rate_rms_error": mean(metrics.window_rms_error(yaw, w_cmd, alive, dt, window)),
         "joint_jerk_per_agent": [mean(j) for j in jerk.T],
+        "agent_yaw_error_per_agent": [mean(e) for e in yaw_err.T],
+        "agent_yaw_error": mean(yaw_err),
         "joint_jerk": mean(jerk),
         "knee_similarity": mean(metrics.knee_similarity(traj["joint_angles"][..., KNEE], alive)),
     }
@@ -206,6 +216,17 @@ def _tag(s: dict) -> str:
         f"{'_j{:g}'.format(s['joint_noise']) if s.get('joint_noise') else ''}"
         f"_n{s['episodes']}_s{s['seed']}"
     )
+
+
+def agent_yaw_error(qpos: jax.Array, idx) -> jax.Array:
+    """r_ya's angle: each agent's yaw from the payload's, wrapped, ``[..., nq]`` -> ``[..., A]``.
+
+    A robot that walks turned under its corner (sideways: about pi / 2) shows
+    here; the reward pays 0.02 exp(-2 x this) for it (Table III).
+    """
+    payload_yaw = spatial.quat_to_euler(qpos[..., idx.payload_qpos[3:7]])[..., 2]
+    agent_yaw = spatial.quat_to_euler(qpos[..., idx.root_qpos[:, 3:7]])[..., 2]
+    return rewards.yaw_error(payload_yaw, agent_yaw)
 
 
 def _rollout(env: TeamEnv, policy, ec: EvalConfig) -> dict[str, np.ndarray]:
@@ -229,6 +250,7 @@ def _rollout(env: TeamEnv, policy, ec: EvalConfig) -> dict[str, np.ndarray]:
                 "forward_speed": nxt.metrics["payload/forward_speed"],
                 "yaw_rate": nxt.metrics["payload/yaw_rate"],
                 "joint_angles": nxt.data.qpos[:, idx.joint_qpos],
+                "agent_yaw_error": agent_yaw_error(nxt.data.qpos, idx),
                 "alive": alive * (1.0 - ended),
                 "qpos0": nxt.data.qpos[0],
                 **{k: nxt.metrics[k] * alive for k in events},

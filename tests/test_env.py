@@ -285,3 +285,26 @@ def test_reset_joint_noise_draws_each_start_apart_and_none_keeps_the_standing_po
     assert not np.array_equal(np.asarray(a.obs), np.asarray(b.obs))
     with pytest.raises(ValueError, match="reset_joint_noise"):
         quadteam.make_env("straight", reset_joint_noise=0.8)
+
+
+def test_agent_yaw_error_reads_each_agents_heading_from_the_payloads(rough_c):
+    """The evaluation's r_ya angle: 0 at the keyframe, pi / 2 for a robot turned sideways."""
+    from quadteam.evaluate import agent_yaw_error
+
+    env = rough_c.env
+    idx = env.index
+    qpos = np.array(env.mj_model.qpos0, dtype=np.float64)
+    for a in range(idx.num_agents):
+        qpos[idx.root_qpos[a, 3:7]] = [1.0, 0.0, 0.0, 0.0]
+    qpos[idx.payload_qpos[3:7]] = [1.0, 0.0, 0.0, 0.0]
+    np.testing.assert_allclose(agent_yaw_error(jp.asarray(qpos), idx), 0.0, atol=1e-6)
+    # Agent 1 turned +90 degrees, the payload -30: errors 120 and 30 degrees;
+    # a turn past pi wraps (agent 2 at 200 degrees from a payload at -30: 130).
+    half = lambda deg: np.deg2rad(deg) / 2  # noqa: E731
+    qpos[idx.root_qpos[1, 3:7]] = [np.cos(half(90)), 0.0, 0.0, np.sin(half(90))]
+    qpos[idx.root_qpos[2, 3:7]] = [np.cos(half(200)), 0.0, 0.0, np.sin(half(200))]
+    qpos[idx.payload_qpos[3:7]] = [np.cos(half(-30)), 0.0, 0.0, np.sin(half(-30))]
+    got = np.rad2deg(np.asarray(agent_yaw_error(jp.asarray(qpos), idx)))
+    np.testing.assert_allclose(got, [30.0, 120.0, 130.0, 30.0], atol=1e-3)
+    # Batched like the rollout's [N, nq].
+    assert agent_yaw_error(jp.stack([jp.asarray(qpos)] * 3), idx).shape == (3, idx.num_agents)

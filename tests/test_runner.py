@@ -201,6 +201,14 @@ def test_evaluation_writes_trajectory_and_summary(evaluated):
         assert f["forward_speed"].shape == (400, 2)
         assert f["joint_angles"].shape == (400, 2, 4, 12)
         assert f["alive"].shape == (400, 2)
+        assert f["agent_yaw_error"].shape == (400, 2, 4)
+        assert np.all((f["agent_yaw_error"] >= 0) & (f["agent_yaw_error"] <= np.pi + 1e-5))
+        yaw = f["agent_yaw_error"]
+        err = np.stack(
+            [metrics.window_mean(yaw[..., a], f["alive"], f["dt"]) for a in range(4)], axis=-1
+        )
+        want = [float(np.nanmean(e)) if np.isfinite(e).any() else None for e in err.T]
+        assert summary["metrics"]["agent_yaw_error_per_agent"] == pytest.approx(want, rel=1e-5)
         # The summary's fall times and rate interval are those of the saved mask.
         assert summary["fall_times_s"] == pytest.approx(metrics.fall_times(f["alive"], f["dt"]))
     assert len(summary["fall_times_s"]) == summary["falls"]

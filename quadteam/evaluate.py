@@ -134,6 +134,7 @@ def evaluate(run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True) -
         # What the count says about the rate: 0 in 16 still allows 21 %.
         "fall_rate_95ci": list(metrics.fall_rate_interval(int(np.sum(~survived)), ec.episodes)),
         "fall_times_s": [round(t, 3) for t in metrics.fall_times(alive, dt)],
+        "fall_agents": metrics.fall_agents(traj["agent_tilt"], alive),
         "window_s": list(ec.window),
         "mean_forward_speed": float(np.sum(speed * mask) / max(np.sum(mask), 1)),
         "mean_yaw_rate": float(np.sum(traj["yaw_rate"][window] * mask) / max(np.sum(mask), 1)),
@@ -251,6 +252,7 @@ def _rollout(env: TeamEnv, policy, ec: EvalConfig) -> dict[str, np.ndarray]:
                 "yaw_rate": nxt.metrics["payload/yaw_rate"],
                 "joint_angles": nxt.data.qpos[:, idx.joint_qpos],
                 "agent_yaw_error": agent_yaw_error(nxt.data.qpos, idx),
+                "agent_tilt": spatial.tilt(nxt.data.qpos[:, idx.root_qpos[:, 3:7]]),
                 "alive": alive * (1.0 - ended),
                 "qpos0": nxt.data.qpos[0],
                 **{k: nxt.metrics[k] * alive for k in events},

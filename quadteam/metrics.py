@@ -13,9 +13,10 @@ Times are in seconds; ``dt`` is the control period.
   and oscillation over a window (seconds 2-4 by default).
 * :func:`mean_squared_jerk`, :func:`knee_similarity`: Fig. 8's smoothness and
   how alike the agents' knee trajectories are.
-* :func:`fall_times`, :func:`fall_rate_interval`: when the episodes that
-  ended early ended, and what a count of falls in ``N`` episodes says about
-  the fall rate (16 episodes without a fall still allow a rate of 21 %).
+* :func:`fall_times`, :func:`fall_agents`, :func:`fall_rate_interval`: when
+  the episodes that ended early ended, which robot fell, and what a count of
+  falls in ``N`` episodes says about the fall rate (16 episodes without a
+  fall still allow a rate of 21 %).
 """
 
 from __future__ import annotations
@@ -158,6 +159,21 @@ def fall_times(alive: np.ndarray, dt: float) -> list[float]:
     alive = np.asarray(alive) > 0
     lengths = alive.sum(axis=0)
     return sorted(float(n) * dt for n in lengths[lengths < alive.shape[0]])
+
+
+def fall_agents(agent_tilt: np.ndarray, alive: np.ndarray) -> list[int]:
+    """For each episode that ended early, in :func:`fall_times`' order: the agent
+    most tilted on its last step (``agent_tilt [T, N, A]``).
+
+    The step an episode ends on already shows the reset state, so the one
+    before it is read; a robot that falls by tilting past the limit is the
+    most tilted there (a fall by trunk height alone is attributed likewise).
+    """
+    alive = np.asarray(alive) > 0
+    lengths = alive.sum(axis=0)
+    ended = np.flatnonzero(lengths < alive.shape[0])
+    order = ended[np.argsort(lengths[ended], kind="stable")]
+    return [int(np.argmax(agent_tilt[max(lengths[n] - 1, 0), n])) for n in order]
 
 
 def fall_rate_interval(falls: int, episodes: int, confidence: float = 0.95) -> tuple[float, float]:

@@ -105,6 +105,18 @@ def test_fall_times_are_the_ends_of_the_episodes_that_ended_early():
     assert metrics.fall_times(np.ones((10, 2)), 0.01) == []
 
 
+def test_fall_agents_reads_the_most_tilted_robot_on_the_last_step_before_the_end():
+    alive = np.ones((10, 3))
+    alive[7:, 0] = 0  # ended on step 7: step 6 is its last
+    alive[4:, 2] = 0  # ended on step 4, earlier: listed first
+    tilt = np.full((10, 3, 4), 0.1)
+    tilt[6, 0, 2] = 0.99
+    tilt[7, 0, 1] = 3.0  # the step it ended on shows the reset: not read
+    tilt[3, 2, 3] = 0.98
+    assert metrics.fall_agents(tilt, alive) == [3, 2]
+    assert metrics.fall_agents(tilt, np.ones((10, 3))) == []
+
+
 def test_fall_rate_interval_is_the_exact_binomial_one():
     # No fall: [0, 1 - (alpha/2)^(1/N)]; all falls: the mirror image.
     lo, hi = metrics.fall_rate_interval(0, 16)

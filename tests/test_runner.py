@@ -211,7 +211,9 @@ def test_evaluation_writes_trajectory_and_summary(evaluated):
         assert summary["metrics"]["agent_yaw_error_per_agent"] == pytest.approx(want, rel=1e-5)
         # The summary's fall times and rate interval are those of the saved mask.
         assert summary["fall_times_s"] == pytest.approx(metrics.fall_times(f["alive"], f["dt"]))
-    assert len(summary["fall_times_s"]) == summary["falls"]
+        assert f["agent_tilt"].shape == (400, 2, 4)
+        assert summary["fall_agents"] == metrics.fall_agents(f["agent_tilt"], f["alive"])
+    assert len(summary["fall_times_s"]) == len(summary["fall_agents"]) == summary["falls"]
     lo, hi = summary["fall_rate_95ci"]
     assert lo <= summary["falls"] / 2 <= hi
 

@@ -107,7 +107,11 @@ class TrainConfig:
     gae_lambda: float = 0.95
     """GAE lambda (Table I)."""
     learning_rate: float = 5e-4
-    """Adam step size (Table I); the initial one under the adaptive schedule."""
+    """Adam step size (Table I); the initial one under the adaptive schedule.
+    A fine-tuning phase at a small std should start the adaptive rate low
+    (1e-5, its floor: it climbs x1.5 a minibatch while the KL is small): from
+    5e-4, with the std reset to 0.1, the first policy update of each of
+    RESULTS.md 2e's phases moved the policy by an approximate KL of 0.24-15."""
     learning_rate_schedule: str = "fixed"
     """``fixed`` (Table I) or ``adaptive``: rsl_rl's (legged_gym's) KL rule,
     per minibatch the rate / 1.5 when the approximate KL passes 2 x
@@ -138,8 +142,9 @@ class TrainConfig:
     policy's updates are held at zero (Adam's moments still follow its
     gradients) and the adaptive rate holds still.  For a
     fine-tuned run (``--init-from``), whose new critic would otherwise steer
-    the loaded policy with advantages from a random value function (the first
-    update of a fine-tuned run moved the policy by an approximate KL of 0.87)."""
+    the loaded policy with advantages from a random value function.  It does
+    not stop the first update's jump at a large adaptive rate (see
+    ``learning_rate``): that one is the step size's."""
     seed: int = 0
     """Seed of parameters, environments and sampling."""
     checkpoint_every: int = 50

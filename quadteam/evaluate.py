@@ -171,17 +171,22 @@ def tracking_metrics(traj: dict, command, dt: float, window: tuple[float, float]
     at all).  Speeds in m/s, yaw rates in rad/s, times in s.
     """
     alive = traj["alive"]
+    # The state-derived signals (joint angles, agent yaw) of the last row show
+    # the reset pose of an episode truncated there, though it is alive: leave
+    # that row out of them.  (The speeds are the step's own readings.)
+    posed = np.asarray(alive).copy()
+    posed[-1] = 0
     v_cmd, w_cmd = command.forward_speed[0], command.yaw_rate[0]
     speed, yaw = traj["forward_speed"], traj["yaw_rate"]
     settle_v = metrics.settling_time(speed, v_cmd, alive, dt)
     # A yaw rate of -0.2 rad/s gets a band of 0.05 rad/s at least: 10 % of it
     # (0.02) is below the payload's sway at a walking gait.
     settle_w = metrics.settling_time(yaw, w_cmd, alive, dt, min_band=0.05)
-    jerk = metrics.mean_squared_jerk(traj["joint_angles"], alive, dt)  # [N, A]
+    jerk = metrics.mean_squared_jerk(traj["joint_angles"], posed, dt)  # [N, A]
     # |psi_i - psi_p| (rad) over the window, per episode and agent: [N, A].
     yaw_err = np.stack(
         [
-            metrics.window_mean(traj["agent_yaw_error"][..., a], alive, dt, window)
+            metrics.window_mean(traj["agent_yaw_error"][..., a], posed, dt, window)
             for a in range(traj["agent_yaw_error"].shape[-1])
         ],
         axis=-1,
@@ -204,7 +209,7 @@ def tracking_metrics(traj: dict, command, dt: float, window: tuple[float, float]
         "agent_yaw_error_per_agent": [mean(e) for e in yaw_err.T],
         "agent_yaw_error": mean(yaw_err),
         "joint_jerk": mean(jerk),
-        "knee_similarity": mean(metrics.knee_similarity(traj["joint_angles"][..., KNEE], alive)),
+        "knee_similarity": mean(metrics.knee_similarity(traj["joint_angles"][..., KNEE], posed)),
     }
 
 
@@ -223,7 +228,8 @@ def agent_yaw_error(qpos: jax.Array, idx) -> jax.Array:
     """r_ya's angle: each agent's yaw from the payload's, wrapped, ``[..., nq]`` -> ``[..., A]``.
 
     A robot that walks turned under its corner (sideways: about pi / 2) shows
-    here; the reward pays 0.02 exp(-2 x this) for it (Table III).
+    here; r_ya pays each agent 0.02 exp(-2 x this) (Table III), averaged
+    over the team under ``team_mean``.
     """
     payload_yaw = spatial.quat_to_euler(qpos[..., idx.payload_qpos[3:7]])[..., 2]
     agent_yaw = spatial.quat_to_euler(qpos[..., idx.root_qpos[:, 3:7]])[..., 2]

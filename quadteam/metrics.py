@@ -153,27 +153,32 @@ def knee_similarity(knee_angles: np.ndarray, alive: np.ndarray) -> np.ndarray:
 def fall_times(alive: np.ndarray, dt: float) -> list[float]:
     """The end times (s) of the episodes that ended before the last step, sorted.
 
-    An episode that ran to the end is not listed; one that ended on step
-    ``t`` (``alive`` 0 from there) ended at ``t * dt``.
+    An episode that ran to the end is not listed.  Row ``t`` is the state
+    after ``t + 1`` control steps, so one whose ``alive`` is 0 from row ``t``
+    on ended at ``(t + 1) * dt``.
     """
     alive = np.asarray(alive) > 0
     lengths = alive.sum(axis=0)
-    return sorted(float(n) * dt for n in lengths[lengths < alive.shape[0]])
+    return sorted(float(n + 1) * dt for n in lengths[lengths < alive.shape[0]])
 
 
-def fall_agents(agent_tilt: np.ndarray, alive: np.ndarray) -> list[int]:
+def fall_agents(agent_tilt: np.ndarray, alive: np.ndarray) -> list[int | None]:
     """For each episode that ended early, in :func:`fall_times`' order: the agent
     most tilted on its last step (``agent_tilt [T, N, A]``).
 
-    The step an episode ends on already shows the reset state, so the one
-    before it is read; a robot that falls by tilting past the limit is the
-    most tilted there (a fall by trunk height alone is attributed likewise).
+    A proxy, not the event's own record: the row an episode ends on already
+    shows the reset state, so the one before it is read, where the robot that
+    then tips past the limit is normally the most tilted.  A fall by trunk
+    height or a dropped payload is attributed the same way; an episode that
+    ended on its first step has no row before it (None).
     """
     alive = np.asarray(alive) > 0
     lengths = alive.sum(axis=0)
     ended = np.flatnonzero(lengths < alive.shape[0])
     order = ended[np.argsort(lengths[ended], kind="stable")]
-    return [int(np.argmax(agent_tilt[max(lengths[n] - 1, 0), n])) for n in order]
+    return [
+        int(np.argmax(agent_tilt[lengths[n] - 1, n])) if lengths[n] > 0 else None for n in order
+    ]
 
 
 def fall_rate_interval(falls: int, episodes: int, confidence: float = 0.95) -> tuple[float, float]:

@@ -101,7 +101,8 @@ def test_fall_times_are_the_ends_of_the_episodes_that_ended_early():
     alive = np.ones((10, 3))
     alive[4:, 0] = 0  # ended on step 4
     alive[7:, 2] = 0
-    assert metrics.fall_times(alive, 0.01) == pytest.approx([0.04, 0.07])
+    # Row t is the state after t + 1 steps: alive 0 from row 4 is an end at 0.05 s.
+    assert metrics.fall_times(alive, 0.01) == pytest.approx([0.05, 0.08])
     assert metrics.fall_times(np.ones((10, 2)), 0.01) == []
 
 
@@ -115,6 +116,34 @@ def test_fall_agents_reads_the_most_tilted_robot_on_the_last_step_before_the_end
     tilt[3, 2, 3] = 0.98
     assert metrics.fall_agents(tilt, alive) == [3, 2]
     assert metrics.fall_agents(tilt, np.ones((10, 3))) == []
+    alive[:, 1] = 0  # ended on its first step: no row before it
+    assert metrics.fall_agents(tilt, alive) == [None, 3, 2]
+
+
+def test_tracking_metrics_leave_out_the_reset_pose_of_the_last_row():
+    """A truncated episode's last row shows the next episode's start: a jump in
+    the joint angles there must not count as jerk, nor its yaw as the gait's."""
+    from types import SimpleNamespace
+
+    from quadteam.evaluate import tracking_metrics
+
+    T, N, dt = 400, 2, 0.01
+    t = np.arange(T)[:, None, None, None] * dt
+    traj = {
+        "alive": np.ones((T, N)),
+        "forward_speed": np.full((T, N), 0.7),
+        "yaw_rate": np.zeros((T, N)),
+        "joint_angles": np.broadcast_to(0.1 * np.sin(2 * np.pi * t), (T, N, 4, 12)).copy(),
+        "agent_yaw_error": np.full((T, N, 4), 0.5),
+    }
+    command = SimpleNamespace(forward_speed=(0.75, 0.75), yaw_rate=(0.0, 0.0))
+    clean = tracking_metrics(traj, command, dt, (2.0, 4.0))
+    traj["joint_angles"][-1] += 0.5  # the reset pose
+    traj["agent_yaw_error"][-1] = 0.0
+    reset = tracking_metrics(traj, command, dt, (2.0, 4.0))
+    assert reset["joint_jerk"] == pytest.approx(clean["joint_jerk"])
+    assert reset["agent_yaw_error_per_agent"] == pytest.approx([0.5] * 4)
+    assert reset["knee_similarity"] == pytest.approx(clean["knee_similarity"])
 
 
 def test_fall_rate_interval_is_the_exact_binomial_one():

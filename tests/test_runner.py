@@ -203,19 +203,14 @@ def test_evaluation_writes_trajectory_and_summary(evaluated):
         assert f["alive"].shape == (400, 2)
         assert f["agent_yaw_error"].shape == (400, 2, 4)
         assert np.all((f["agent_yaw_error"] >= 0) & (f["agent_yaw_error"] <= np.pi + 1e-5))
-        yaw = f["agent_yaw_error"]
+        yaw, posed = f["agent_yaw_error"], f["alive"].copy()
+        posed[-1] = 0  # the last row shows a truncated episode's reset pose
         err = np.stack(
-            [metrics.window_mean(yaw[..., a], f["alive"], f["dt"]) for a in range(4)], axis=-1
+            [metrics.window_mean(yaw[..., a], posed, f["dt"]) for a in range(4)], axis=-1
         )
         want = [float(np.nanmean(e)) if np.isfinite(e).any() else None for e in err.T]
         assert summary["metrics"]["agent_yaw_error_per_agent"] == pytest.approx(want, rel=1e-5)
-        # The summary's fall times and rate interval are those of the saved mask.
-        assert summary["fall_times_s"] == pytest.approx(metrics.fall_times(f["alive"], f["dt"]))
         assert f["agent_tilt"].shape == (400, 2, 4)
-        assert summary["fall_agents"] == metrics.fall_agents(f["agent_tilt"], f["alive"])
-    assert len(summary["fall_times_s"]) == len(summary["fall_agents"]) == summary["falls"]
-    lo, hi = summary["fall_rate_95ci"]
-    assert lo <= summary["falls"] / 2 <= hi
 
 
 @pytest.fixture(scope="module")
@@ -280,6 +275,20 @@ def test_stochastic_evaluation_is_kept_apart(evaluated):
     assert summary["deterministic"] is False and first["deterministic"] is True
     assert "stochastic" in summary["trajectory"] and summary["trajectory"] != first["trajectory"]
     assert (whole / "eval" / first["trajectory"]).exists()  # not overwritten
+    # The barely trained policy falls under its noise: the fall fields have
+    # something to say (times, the robot, the rate's interval).
+    assert summary["falls"] >= 1, "the stochastic evaluation was expected to fall"
+    assert len(summary["fall_times_s"]) == len(summary["fall_agents"]) == summary["falls"]
+    with np.load(whole / "eval" / summary["trajectory"]) as f:
+        lengths = f["alive"].sum(axis=0).astype(int)
+        ended = sorted(np.flatnonzero(lengths < 400), key=lambda e: lengths[e])
+        times = [(lengths[e] + 1) * f["dt"] for e in ended]
+        assert summary["fall_times_s"] == pytest.approx(times, abs=1e-3)
+        # Each named robot is the most tilted on its episode's last row.
+        want = [int(np.argmax(f["agent_tilt"][lengths[e] - 1, e])) for e in ended]
+        assert summary["fall_agents"] == want
+    lo, hi = summary["fall_rate_95ci"]
+    assert 0 < lo <= summary["falls"] / 2 <= hi <= 1
 
 
 def test_deterministic_episodes_differ_by_their_start_noise(runs):

@@ -110,8 +110,9 @@ class TrainConfig:
     """Adam step size (Table I); the initial one under the adaptive schedule.
     A fine-tuning phase at a small std should start the adaptive rate low
     (1e-5, its floor: it climbs x1.5 a minibatch while the KL is small): from
-    5e-4, with the std reset to 0.1, the first policy update of each of
-    RESULTS.md 2e's phases moved the policy by an approximate KL of 0.24-15."""
+    5e-4, with the std reset to 0.1, the first policy update of each of the
+    low-noise phases of RESULTS.md 2d-2e moved the policy by an approximate
+    KL of 0.23-15."""
     learning_rate_schedule: str = "fixed"
     """``fixed`` (Table I) or ``adaptive``: rsl_rl's (legged_gym's) KL rule,
     per minibatch the rate / 1.5 when the approximate KL passes 2 x

@@ -1,13 +1,26 @@
 """Shared fixtures.  MJX compiles are the slow part on a CPU, so the suite
 builds each environment once per session and reuses its jitted functions."""
 
+import atexit
 import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/toy_env.py
 
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
+# One persistent compilation cache for the session, shared with the CLI
+# subprocesses the tests start: a program that several tests build alike (a
+# run's iteration, an evaluation's rollout) is compiled once: the suite took
+# 17 min 45 s instead of 20 min 25 s on a quiet 2-core machine.  A directory
+# the caller set is used and kept; the session's own is removed at exit.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _cache = tempfile.mkdtemp(prefix="quadteam-xla-cache-")
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

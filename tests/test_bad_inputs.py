@@ -83,6 +83,7 @@ OUT_OF_RANGE = {
     "reward_scaling": 0.0,
     "curriculum_every": -1,
     "value_warmup_iterations": -1,
+    "value_warmup_learning_rate": -1e-3,
     "seed": -1,
     "checkpoint_every": 0,
     "keep_checkpoints": 0,

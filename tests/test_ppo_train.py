@@ -184,6 +184,43 @@ def test_value_warmup_moves_only_the_critic(layout):
     assert float(state.opt_state.hyperparams["learning_rate"]) > 3e-3  # KL far under 10
 
 
+def test_value_warmup_learning_rate_scales_only_the_critics_warmup_steps():
+    """With one Adam step an iteration, the warm-up's own rate moves the
+    critic by exactly rate / shared rate times the shared rate's step (Adam
+    is linear in its rate), leaves the policy held, and the shared rate
+    itself untouched; once the warm-up is over the critic's steps are the
+    shared rate's again."""
+    one_step = dataclasses.replace(
+        SMALL, num_minibatches=1, num_epochs=1, value_warmup_iterations=1,
+        learning_rate_schedule="adaptive", desired_kl=10.0,
+    )  # fmt: skip
+    start, moved = {}, {}
+    for name, rate in (("shared", 0.0), ("own", 3e-2)):
+        trainer = make_train(PointTeam(), dataclasses.replace(one_step, value_warmup_learning_rate=rate))
+        state = trainer.init(jax.random.PRNGKey(0))
+        start[name] = jax.tree.map(np.asarray, state.params)
+        state, _ = trainer.iteration(state)
+        jax.tree.map(np.testing.assert_array_equal, state.params["policy"], start[name]["policy"])
+        np.testing.assert_allclose(float(state.opt_state.hyperparams["learning_rate"]), 3e-3)
+        moved[name] = jax.tree.map(lambda a, b: np.asarray(a) - b, state.params["value"],
+                                   start[name]["value"])  # fmt: skip
+        # After the warm-up: the next step of the critic is at most a few
+        # shared-rate steps (Adam's step is bounded by about its rate).
+        before = jax.tree.map(np.asarray, state.params["value"])
+        after, _ = trainer.iteration(state)  # (donates state's buffers)
+        step = max(float(np.abs(np.asarray(a) - b).max())
+                   for a, b in zip(jax.tree.leaves(after.params["value"]),
+                                   jax.tree.leaves(before)))  # fmt: skip
+        assert step < 3 * float(after.opt_state.hyperparams["learning_rate"])
+    jax.tree.map(np.testing.assert_array_equal, start["shared"], start["own"])
+    # (float32 parameters: the differences carry rounding of about 1e-7 per unit)
+    big = max(float(np.abs(x).max()) for x in jax.tree.leaves(moved["shared"]))
+    assert big > 1e-4
+    jax.tree.map(lambda own, shared: np.testing.assert_allclose(own, 10.0 * shared, rtol=1e-4,
+                                                                atol=2e-6),
+                 moved["own"], moved["shared"])  # fmt: skip
+
+
 def test_minibatches_must_divide_the_batch():
     with pytest.raises(ValueError, match="num_minibatches"):
         make_train(PointTeam(), dataclasses.replace(SMALL, num_envs=3, unroll_length=3))

@@ -158,7 +158,7 @@ RESUMABLE = frozenset(
         "learning_rate", "learning_rate_schedule", "desired_kl", "clip_epsilon",
         "vf_coefficient", "entropy_cost", "max_grad_norm", "reward_scaling",
         "curriculum_every", "checkpoint_every", "keep_checkpoints", "log_every",
-        "value_warmup_iterations",
+        "value_warmup_iterations", "value_warmup_learning_rate",
     }
 )  # fmt: skip
 

@@ -77,6 +77,7 @@ _TRAIN_RULES = {
     "reward_scaling": POSITIVE,
     "curriculum_every": NON_NEGATIVE,
     "value_warmup_iterations": NON_NEGATIVE,
+    "value_warmup_learning_rate": NON_NEGATIVE,
     "seed": NON_NEGATIVE,
     "checkpoint_every": POSITIVE,
     "keep_checkpoints": POSITIVE,
@@ -146,6 +147,13 @@ class TrainConfig:
     the loaded policy with advantages from a random value function.  It does
     not stop the first update's jump at a large adaptive rate (see
     ``learning_rate``): that one is the step size's."""
+    value_warmup_learning_rate: float = 0.0
+    """Adam step size of the value network during the warm-up; 0 (the
+    default) keeps the shared rate of the moment.  A fine-tuning phase
+    that starts the adaptive rate at its 1e-5 floor otherwise leaves the new
+    critic all but untouched by the warm-up (RESULTS.md, section 2h: the
+    explained variance stayed at 0.2 through 10 warm-up iterations).  After
+    the warm-up the critic steps at the shared rate again."""
     seed: int = 0
     """Seed of parameters, environments and sampling."""
     checkpoint_every: int = 50
@@ -327,6 +335,12 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
             # several times too large) when the warm-up ends.
             held = jax.tree.map(lambda u: jp.where(warming, 0.0, u), updates["policy"])
             updates = {**updates, "policy": held}
+            if cfg.value_warmup_learning_rate > 0:
+                # Adam's step is linear in its rate: rescaling the update is
+                # Adam at the warm-up's rate, its moments untouched.
+                ratio = cfg.value_warmup_learning_rate / opt_state.hyperparams["learning_rate"]
+                value = jax.tree.map(lambda u: jp.where(warming, u * ratio, u), updates["value"])
+                updates = {**updates, "value": value}
         params = optax.apply_updates(params, updates)
         metrics["loss/grad_norm"] = jp.mean(norm)
         metrics["optimizer/learning_rate"] = opt_state.hyperparams["learning_rate"]

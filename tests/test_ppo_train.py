@@ -196,7 +196,8 @@ def test_value_warmup_learning_rate_scales_only_the_critics_warmup_steps():
     )  # fmt: skip
     start, moved = {}, {}
     for name, rate in (("shared", 0.0), ("own", 3e-2)):
-        trainer = make_train(PointTeam(), dataclasses.replace(one_step, value_warmup_learning_rate=rate))
+        cfg = dataclasses.replace(one_step, value_warmup_learning_rate=rate)
+        trainer = make_train(PointTeam(), cfg)
         state = trainer.init(jax.random.PRNGKey(0))
         start[name] = jax.tree.map(np.asarray, state.params)
         state, _ = trainer.iteration(state)
@@ -210,7 +211,7 @@ def test_value_warmup_learning_rate_scales_only_the_critics_warmup_steps():
         after, _ = trainer.iteration(state)  # (donates state's buffers)
         step = max(float(np.abs(np.asarray(a) - b).max())
                    for a, b in zip(jax.tree.leaves(after.params["value"]),
-                                   jax.tree.leaves(before)))  # fmt: skip
+                                   jax.tree.leaves(before), strict=True))  # fmt: skip
         assert step < 3 * float(after.opt_state.hyperparams["learning_rate"])
     jax.tree.map(np.testing.assert_array_equal, start["shared"], start["own"])
     # (float32 parameters: the differences carry rounding of about 1e-7 per unit)

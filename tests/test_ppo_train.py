@@ -214,9 +214,9 @@ def test_value_warmup_learning_rate_scales_only_the_critics_warmup_steps():
                                    jax.tree.leaves(before), strict=True))  # fmt: skip
         assert step < 3 * float(after.opt_state.hyperparams["learning_rate"])
     jax.tree.map(np.testing.assert_array_equal, start["shared"], start["own"])
-    # (float32 parameters: the differences carry rounding of about 1e-7 per unit)
     big = max(float(np.abs(x).max()) for x in jax.tree.leaves(moved["shared"]))
     assert big > 1e-4
+    # (float32 parameters: the differences carry rounding of about 1e-7 per unit)
     jax.tree.map(lambda own, shared: np.testing.assert_allclose(own, 10.0 * shared, rtol=1e-4,
                                                                 atol=2e-6),
                  moved["own"], moved["shared"])  # fmt: skip

@@ -78,6 +78,9 @@ _TRAIN_RULES = {
     "curriculum_every": NON_NEGATIVE,
     "value_warmup_iterations": NON_NEGATIVE,
     "value_warmup_learning_rate": NON_NEGATIVE,
+    "std_anneal_to": NON_NEGATIVE,
+    "std_anneal_start": between(0, 1),
+    "std_anneal_end": between(0, 1),
     "seed": NON_NEGATIVE,
     "checkpoint_every": POSITIVE,
     "keep_checkpoints": POSITIVE,
@@ -154,6 +157,21 @@ class TrainConfig:
     critic all but untouched by the warm-up (RESULTS.md, section 2h: the
     explained variance stayed at 0.2 through 10 warm-up iterations).  After
     the warm-up the critic steps at the shared rate again."""
+    std_anneal_to: float = 0.0
+    """The noise schedule: 0 (the default) leaves the policy's std wholly
+    learned.  Otherwise a ceiling on the learned std falls geometrically from
+    ``network.init_std`` at ``std_anneal_start`` x ``num_iterations`` to this
+    value at ``std_anneal_end`` x ``num_iterations`` and stays there; below
+    the ceiling the std is learned as before.  So one run ends acting with
+    the low noise it is evaluated at (its mean policy is, within that noise,
+    the policy that learned), where a separate low-noise phase restarted
+    from ``policy.npz`` with a fresh critic (docs/lab-log.md, "A last phase
+    at low noise" and "What a restart costs").  The ceiling moves a little
+    each iteration, so no update sees a jump in the policy's noise."""
+    std_anneal_start: float = 0.5
+    """Fraction of ``num_iterations`` at which the std's ceiling starts to fall."""
+    std_anneal_end: float = 0.9
+    """Fraction of ``num_iterations`` at which it reaches ``std_anneal_to``."""
     seed: int = 0
     """Seed of parameters, environments and sampling."""
     checkpoint_every: int = 50
@@ -171,6 +189,12 @@ class TrainConfig:
 
     def __post_init__(self):
         validate(self, _TRAIN_RULES)
+        require(
+            self.std_anneal_end >= self.std_anneal_start,
+            "std_anneal_end",
+            self.std_anneal_end,
+            f"must not come before std_anneal_start={self.std_anneal_start}",
+        )
         samples = self.num_envs * self.unroll_length
         require(
             samples % self.num_minibatches == 0,
@@ -182,6 +206,31 @@ class TrainConfig:
     @property
     def env_steps_per_iteration(self) -> int:
         return self.num_envs * self.unroll_length
+
+
+def std_ceiling(iteration: jax.Array, cfg: TrainConfig) -> jax.Array:
+    """The noise schedule's ceiling on the policy's std at ``iteration`` (``[]``).
+
+    ``inf`` before ``std_anneal_start`` (and always when ``std_anneal_to`` is
+    0); then geometric from ``network.init_std`` to ``std_anneal_to``, reached
+    at ``std_anneal_end``.  For example init_std 0.5, to 0.1, start 0.5, end
+    0.9, 1000 iterations: inf up to 500, 0.5 at 500, sqrt(0.05) = 0.224 at
+    700, 0.1 from 900 on.
+    """
+    if cfg.std_anneal_to <= 0:
+        return jp.asarray(jp.inf, jp.float32)
+    start = cfg.std_anneal_start * cfg.num_iterations
+    end = cfg.std_anneal_end * cfg.num_iterations
+    frac = jp.clip((iteration - start) / max(end - start, 1e-9), 0.0, 1.0)
+    lo, hi = jp.log(cfg.std_anneal_to), jp.log(cfg.network.init_std)
+    return jp.where(iteration < start, jp.inf, jp.exp(hi + frac * (lo - hi)))
+
+
+def cap_std(params: dict, ceiling: jax.Array) -> dict:
+    """``params`` with the policy's ``log_std`` held at or under ``log(ceiling)``."""
+    policy = params["policy"]
+    log_std = jp.minimum(policy["log_std"], jp.log(ceiling))
+    return {**params, "policy": {**policy, "log_std": log_std}}
 
 
 @struct.dataclass
@@ -372,6 +421,10 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
             env_state = jax.vmap(env.set_level, in_axes=(0, None))(env_state, level)
         stats = state.normalizer
         prep = preprocessor(stats, cfg.normalize_observations)
+        # The noise schedule: the policy acts, and is updated, under this
+        # iteration's ceiling on its std (a no-op when it is off).
+        ceiling = std_ceiling(state.iteration, cfg)
+        state = state.replace(params=cap_std(state.params, ceiling))
         policy = make_policy(nets, state.params, prep)
         env_state, episodes, traj, finished = rollout(
             env, policy, env_state, state.episodes, key_roll, cfg.unroll_length
@@ -405,8 +458,10 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         metrics = {k: jp.mean(v) for k, v in sgd_metrics.items()}
         metrics.update(_rollout_metrics(traj, finished, env_state, num_levels))
         metrics["loss/explained_variance"] = losses.explained_variance(values, targets)
+        metrics["policy/std"] = jp.mean(jp.exp(state.params["policy"]["log_std"]))
+        metrics["policy/std_ceiling"] = jp.minimum(ceiling, 1e9)  # JSON has no inf
         new_state = TrainState(
-            params=params,
+            params=cap_std(params, std_ceiling(state.iteration + 1, cfg)),
             opt_state=opt_state,
             normalizer=normalizer,
             env_state=env_state,

@@ -10,6 +10,8 @@ export XLA_FLAGS ?= --xla_cpu_enable_concurrency_optimized_scheduler=false
 export PYTHONUNBUFFERED := 1
 
 CONFIG ?= cpu
+# Extra flags for train.train, e.g. make train ARGS="--seed 1 --run-dir runs/S1"
+ARGS   ?=
 BATCH  ?= 64
 STEPS  ?= 50
 BACKENDS ?= mujoco mjx
@@ -37,7 +39,7 @@ format: setup
 	$(VENV)/bin/ruff check --fix quadteam train tests
 
 train: setup
-	$(PY) -m train.train --config $(CONFIG)
+	$(PY) -m train.train --config $(CONFIG) $(ARGS)
 
 bench: setup
 	$(PY) -m quadteam.benchmark --backend $(BACKENDS) --batch $(BATCH) --steps $(STEPS) $(BENCH_ARGS) --out bench/results/bench.local.json

@@ -2,11 +2,12 @@
 # Everything one GPU lease should yield, written under one output folder as
 # it goes, so a call cut short keeps what was finished:
 #
-#   bench/gpu_job.sh train OUT   the ten-minute walking run (straight, 8 kg,
+#   bench/gpu_job.sh train OUT   the recipe sized for one GPU (straight, 8 kg,
 #                                train/configs/gpu.toml, TRAIN_S seconds of
-#                                training, default 400), checkpointed at the end;
+#                                training, default 400), checkpointed at the end,
+#                                then its end-of-run evaluation on MuJoCo C;
 #                                OUT gets config.json, policy.npz,
-#                                metrics.jsonl and train.log
+#                                metrics.jsonl.gz, eval.tar and train.log
 #   bench/gpu_job.sh bench OUT   the benchmark rows at batch 4096 (env,
 #                                physics limit, the three training layouts,
 #                                brax's PPO, MuJoCo C on the host's cores),
@@ -32,14 +33,18 @@ run_train() {
   rm -rf "$run"
   log "train: ${train_s} s of training into $run"
   local t0=$SECONDS
-  # Compilation is excluded from the time limit; allow it 150 s on top.
-  timeout $((train_s + 150)) "$py" -m train.train --config gpu --run-dir "$run" \
+  # Compilation is excluded from the time limit; allow it and the end-of-run
+  # evaluation 240 s on top.
+  timeout $((train_s + 240)) "$py" -m train.train --config gpu --run-dir "$run" \
     --time-limit "$train_s" --no-progress >"$out/train.log" 2>&1
   local rc=$?
   log "train: exit $rc after $((SECONDS - t0)) s"
-  for f in config.json policy.npz metrics.jsonl; do
+  for f in config.json policy.npz; do
     [ -f "$run/$f" ] && cp "$run/$f" "$out/$f"
   done
+  [ -f "$run/metrics.jsonl" ] && gzip -c "$run/metrics.jsonl" >"$out/metrics.jsonl.gz"
+  # One file for the evaluation summaries: a lease returns at most 8 files.
+  [ -d "$run/eval" ] && tar -cf "$out/eval.tar" -C "$run" eval
   return $rc
 }
 

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from quadteam.evaluate import EvalConfig, evaluate
+from quadteam.evaluate import EvalConfig, evaluate, speed_text
 from quadteam.fileio import atomic_write_text
 from quadteam.ppo import runner
 from quadteam.sweep import COLUMNS as SWEEP_COLUMNS
@@ -129,7 +129,8 @@ def compare(
         jerk = "-" if r["joint_jerk"] is None else f"{r['joint_jerk']:.3g}"
         progress(
             f"[{i}/{len(run_dirs)}] {d}: {r['layout']} seed {r['seed']}, falls "
-            f"{r['falls']}/{r['episodes']}, {r['mean_forward_speed']:.3f} m/s, joint jerk {jerk}"
+            f"{r['falls']}/{r['episodes']}, {speed_text(r['mean_forward_speed'])}, "
+            f"joint jerk {jerk}"
         )
     out_stem = Path(out_stem)
     write_table(out_stem, rows, columns=COLUMNS)

@@ -175,6 +175,18 @@ def load_scenario(name: str, **overrides: Any) -> ScenarioConfig:
     return from_dict(ScenarioConfig, tree)
 
 
+def override_scenario(cfg: ScenarioConfig, **overrides: Any) -> ScenarioConfig:
+    """``cfg`` with ``overrides`` applied (the names :func:`load_scenario` takes).
+
+    For a world rebuilt from a run's recorded ``config.json`` rather than
+    from the scenario file: what the run trained in, changed only where named.
+    """
+    tree = dataclasses.asdict(cfg)
+    for key, value in overrides.items():
+        _set_path(tree, _resolve(key), value)
+    return from_dict(ScenarioConfig, tree)
+
+
 def _leaf_paths(cls, prefix: str = "") -> dict[str, list[str]]:
     """Leaf field name -> dotted paths where it occurs in ``cls``."""
     out: dict[str, list[str]] = {}

@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 
 from quadteam import metrics, physics, rewards, spatial
-from quadteam.config import load_scenario
+from quadteam.config import load_scenario, override_scenario
 from quadteam.env import TeamEnv
 from quadteam.fileio import atomic_savez_compressed, atomic_write_text
 from quadteam.ppo import runner
@@ -75,13 +75,15 @@ class EvalConfig:
 
 
 def eval_env(run_dir: Path, ec: EvalConfig) -> TeamEnv:
+    """The world the run trained in (its ``config.json``), changed only where
+    ``ec`` names a value, at one fixed command.  Another ``ec.scenario`` than
+    the run's starts from that scenario's file, with the run's team."""
     trained, _ = runner.load_config(run_dir)
-    name = ec.scenario or trained.name
-    base = load_scenario(name)
-    overrides: dict[str, Any] = {
-        "payload_mass": ec.payload_mass or trained.scene.payload_mass,
-        "num_agents": trained.scene.num_agents,
-    }
+    own = ec.scenario is None or ec.scenario == trained.name
+    base = trained if own else load_scenario(ec.scenario)
+    overrides: dict[str, Any] = {"payload_mass": ec.payload_mass or trained.scene.payload_mass}
+    if not own:
+        overrides["num_agents"] = trained.scene.num_agents
     speed = ec.forward_speed
     if speed is None:
         speed = float(np.mean(base.command.forward_speed))
@@ -93,11 +95,16 @@ def eval_env(run_dir: Path, ec: EvalConfig) -> TeamEnv:
     overrides["terrain.curriculum"] = "fixed"
     overrides["backend"] = physics.resolve_backend(ec.backend)
     overrides["reset_joint_noise"] = ec.joint_noise
-    return TeamEnv(load_scenario(name, **overrides))
+    return TeamEnv(override_scenario(base, **overrides))
 
 
-def evaluate(run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True) -> dict:
-    """Rolls out the run's final policy; writes and returns the summary."""
+def evaluate(
+    run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True, trajectory: bool = True
+) -> dict:
+    """Rolls out the run's final policy; writes and returns the summary.
+
+    ``trajectory=False`` writes the summary alone (no ``.npz`` beside it).
+    """
     run_dir = Path(run_dir)
     trained, train_cfg = runner.load_config(run_dir)
     env = eval_env(run_dir, ec)
@@ -120,6 +127,13 @@ def evaluate(run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True) -
         "scenario": env.config.name,
         "backend": env.backend,
         "trained_backend": trained.backend,
+        # What the policy trained on, to read the evaluation's command against.
+        "trained": {
+            "scenario": trained.name,
+            "payload_mass": trained.scene.payload_mass,
+            "forward_speed": list(trained.command.forward_speed),
+            "yaw_rate": list(trained.command.yaw_rate),
+        },
         "seed": ec.seed,
         "deterministic": ec.deterministic,
         "payload_mass": env.config.scene.payload_mass,
@@ -136,27 +150,98 @@ def evaluate(run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True) -
         "fall_times_s": [round(t, 3) for t in metrics.fall_times(alive, dt)],
         "fall_agents": metrics.fall_agents(traj["agent_tilt"], alive),
         "window_s": list(ec.window),
-        "mean_forward_speed": float(np.sum(speed * mask) / max(np.sum(mask), 1)),
-        "mean_yaw_rate": float(np.sum(traj["yaw_rate"][window] * mask) / max(np.sum(mask), 1)),
+        # None, not 0.0, when no episode lived into the window: 0.0 reads "stood still".
+        "mean_forward_speed": _masked_mean(speed, mask),
+        "mean_yaw_rate": _masked_mean(traj["yaw_rate"][window], mask),
         "events": {k: int(v) for k, v in traj["events"].items()},
         "metrics": tracking_metrics(traj, env.config.command, dt, ec.window),
     }
     out_dir = run_dir / "eval"
     out_dir.mkdir(exist_ok=True)
     tag = _tag(summary)
-    summary["trajectory"] = f"{tag}.npz"
-    # Atomic: a killed evaluation leaves an earlier file with this tag whole.
-    # float32: the trajectories are for plots and metrics, and half the size
-    # keeps an evaluation small enough to commit beside its run.
-    atomic_savez_compressed(
-        out_dir / f"{tag}.npz",
-        **{k: v.astype(np.float32) for k, v in traj.items() if k not in ("events", "qpos0")},
-        dt=dt,
-    )
+    summary["trajectory"] = f"{tag}.npz" if trajectory else None
+    if trajectory:
+        # Atomic: a killed evaluation leaves an earlier file with this tag whole.
+        # float32: the trajectories are for plots and metrics, at half the size.
+        atomic_savez_compressed(
+            out_dir / f"{tag}.npz",
+            **{k: v.astype(np.float32) for k, v in traj.items() if k not in ("events", "qpos0")},
+            dt=dt,
+        )
     if video:
         summary["video"] = render_video(env, traj["qpos0"], out_dir / tag)
     atomic_write_text(out_dir / f"{tag}.json", json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _masked_mean(x: np.ndarray, mask: np.ndarray) -> float | None:
+    """Mean of ``x`` where ``mask`` (same shape) is set; None where it never is."""
+    n = float(np.sum(mask))
+    return float(np.sum(x * mask) / n) if n > 0 else None
+
+
+def speed_text(speed: float | None) -> str:
+    """A mean speed for a progress line: ``0.712 m/s``, or ``-`` where there is none."""
+    return "-" if speed is None else f"{speed:.3f} m/s"
+
+
+def command_span(bounds: tuple[float, float]) -> list[float]:
+    """The low end, middle and high end of a command range (one value if fixed)."""
+    lo, hi = (float(b) for b in bounds)
+    return [lo] if lo == hi else [lo, round((lo + hi) / 2, 6), hi]
+
+
+def end_of_run(run_dir: Path, episodes: int = 64, seed: int = 1) -> list[dict]:
+    """The evaluation a run ends with: its mean policy on MuJoCo C at its
+    training mass, ``episodes`` drawn starts at the low end, middle and high
+    end of its forward-speed range (the middle of its yaw-rate range).
+
+    Summaries go to ``run_dir/eval/`` (no trajectories, no video); returned
+    in the order of the speeds.
+    """
+    trained, _ = runner.load_config(run_dir)
+    yaw = float(np.mean(trained.command.yaw_rate))
+    return [
+        evaluate(
+            run_dir,
+            EvalConfig(
+                forward_speed=v, yaw_rate=yaw, episodes=episodes, seed=seed, backend="mujoco"
+            ),
+            video=False,
+            trajectory=False,
+        )  # fmt: skip
+        for v in command_span(trained.command.forward_speed)
+    ]
+
+
+def report(summaries: list[dict]) -> list[str]:
+    """A few lines that say how well an evaluated policy walks, and what to run next."""
+    lines = []
+    for s in summaries:
+        lo, hi = s["fall_rate_95ci"]
+        v = s["command"]["forward_speed"]
+        speed = s["mean_forward_speed"]
+        speed_text = "no episode lived into the window" if speed is None else (
+            f"payload {speed:.2f} m/s over {s['window_s'][0]:g}-{s['window_s'][1]:g} s "
+            f"({speed - v:+.2f})"
+        )  # fmt: skip
+        yaw = [e for e in s["metrics"]["agent_yaw_error_per_agent"] if e is not None]
+        turned = f", robots off the payload's heading by up to {max(yaw):.2f} rad" if yaw else ""
+        lines.append(
+            f"{v:g} m/s, {s['payload_mass']:g} kg: {s['falls']} / {s['episodes']} falls "
+            f"(95 % interval {100 * lo:.0f}-{100 * hi:.0f} %), {speed_text}{turned}"
+        )
+    if summaries:
+        run = summaries[0]["run_dir"]
+        mass = summaries[0]["payload_mass"]
+        speeds = " ".join(f"{s['command']['forward_speed']:g}" for s in summaries)
+        lines += [
+            f"summaries: {run}/eval/   policy: {run}/policy.npz",
+            f"further: python -m train.evaluate {run} --speed V --payload-mass {mass:g} "
+            "--episodes 64 --seed 1",
+            f"   or:   python -m train.sweep {run} --masses 5 8 10 30 --speeds {speeds}",
+        ]
+    return lines
 
 
 # Left-front knee (KFE) in each agent's 12 joints (scene.JOINT_NAMES): Fig. 8.

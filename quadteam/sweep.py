@@ -17,7 +17,7 @@ import itertools
 import json
 from pathlib import Path
 
-from quadteam.evaluate import EvalConfig, evaluate
+from quadteam.evaluate import EvalConfig, evaluate, speed_text
 from quadteam.fileio import atomic_write_text
 
 COLUMNS = (
@@ -101,7 +101,7 @@ def sweep(run_dir: Path, sc: SweepConfig, progress=print) -> list[dict]:
         r = rows[-1]
         progress(
             f"[{i}/{len(cells)}] {mass:g} kg, {r['forward_speed']:g} m/s, "
-            f"{r['yaw_rate']:g} rad/s: speed {r['mean_forward_speed']:.3f} m/s, "
+            f"{r['yaw_rate']:g} rad/s: speed {speed_text(r['mean_forward_speed'])}, "
             f"falls {r['falls']}/{r['episodes']}"
         )
     write_table(run_dir / "sweep" / sc.name, rows)

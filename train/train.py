@@ -86,6 +86,13 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
+        "--final-eval", type=int, default=None, metavar="EPISODES",
+        help="when training ends or is stopped, evaluate the mean policy on MuJoCo C over "
+        "this many drawn starts at the low end, middle and high end of the command range "
+        "(summaries in RUN/eval/); 0: none (default: the config file's final_eval_episodes, "
+        "else 0)",
+    )  # fmt: skip
+    p.add_argument(
         "--time-limit", type=float, default=None, metavar="SECONDS",
         help="stop (checkpointed) after the iteration that passes this much training time",
     )  # fmt: skip
@@ -159,6 +166,7 @@ RESUMABLE = frozenset(
         "vf_coefficient", "entropy_cost", "max_grad_norm", "reward_scaling",
         "curriculum_every", "checkpoint_every", "keep_checkpoints", "log_every",
         "value_warmup_iterations", "value_warmup_learning_rate",
+        "std_anneal_to", "std_anneal_start", "std_anneal_end",
     }
 )  # fmt: skip
 
@@ -202,9 +210,38 @@ def _time_limit(value):
     return value
 
 
-def _run(env, cfg, run_dir: Path, resume: bool, args, time_limit=None, init=None) -> dict:
+def _final_eval_episodes(value) -> int:
+    """The end-of-run evaluation's episodes (0: none), or ValueError naming it."""
+    if value is None:
+        return 0
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"final_eval_episodes={value!r} must be a whole number of episodes >= 0")
+    return value
+
+
+def _final_eval(run_dir: Path, episodes: int) -> None:
+    """The run's own verdict: its mean policy over drawn starts, a few lines printed."""
+    if episodes <= 0:
+        return
+    from quadteam.evaluate import end_of_run, report
+
+    print(f"evaluating the mean policy: {episodes} drawn starts at each end and the middle "
+          "of the command range, MuJoCo C (Ctrl-C skips)", flush=True)  # fmt: skip
     try:
-        return runner.train(
+        summaries = end_of_run(run_dir, episodes=episodes)
+    except KeyboardInterrupt:
+        print(f"evaluation skipped; run it with: python -m train.evaluate {run_dir} "
+              f"--episodes {episodes} --seed 1", file=sys.stderr, flush=True)  # fmt: skip
+        return
+    for line in report(summaries):
+        print(line, flush=True)
+
+
+def _run(
+    env, cfg, run_dir: Path, resume: bool, args, time_limit=None, init=None, final_eval=0
+) -> dict:
+    try:
+        last = runner.train(
             env, cfg, run_dir, resume=resume, progress=not args.no_progress,
             time_limit_s=time_limit, init_from=init,
         )  # fmt: skip
@@ -215,7 +252,10 @@ def _run(env, cfg, run_dir: Path, resume: bool, args, time_limit=None, init=None
         raise SystemExit(f"error: {e}") from None
     except runner.TrainingInterrupted as e:
         print(str(e), file=sys.stderr, flush=True)
+        _final_eval(run_dir, final_eval)
         raise SystemExit(e.exit_code) from None
+    _final_eval(run_dir, final_eval)
+    return last
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -234,7 +274,9 @@ def main(argv: list[str] | None = None) -> dict:
                     scenario_cfg, backend=physics.resolve_backend(args.backend)
                 )
             env = quadteam.make_env(scenario_cfg)
-            return _run(env, train_cfg, args.resume, True, args, _time_limit(args.time_limit))
+            final_eval = _final_eval_episodes(args.final_eval)
+            return _run(env, train_cfg, args.resume, True, args, _time_limit(args.time_limit),
+                        final_eval=final_eval)  # fmt: skip
 
         file_cfg = _read_config(args.config or "cpu")
         scenario = args.scenario or file_cfg.get("scenario", "straight")
@@ -262,6 +304,9 @@ def main(argv: list[str] | None = None) -> dict:
         time_limit = _time_limit(
             args.time_limit if args.time_limit is not None else file_cfg.get("time_limit_s")
         )
+        final_eval = _final_eval_episodes(
+            args.final_eval if args.final_eval is not None else file_cfg.get("final_eval_episodes")
+        )
         backend = args.backend or env_overrides.pop("backend", None) or file_cfg.get("backend")
         # Recorded resolved in config.json: the run says which physics trained it.
         env_overrides["backend"] = physics.resolve_backend(backend or "auto")
@@ -281,7 +326,7 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"fine-tuning from {args.init_from}", flush=True)
     if time_limit is not None:
         print(f"time limit: {time_limit:.0f} s of training (compilation excluded)", flush=True)
-    last = _run(env, train_cfg, run_dir, False, args, time_limit, init)
+    last = _run(env, train_cfg, run_dir, False, args, time_limit, init, final_eval)
     print(
         f"done: {last.get('iteration')} iterations, {last.get('env_steps')} env steps, "
         f"return {last.get('episode/return', float('nan')):.3f}, "

@@ -470,6 +470,24 @@ def _host(metrics: dict) -> dict[str, Any]:
     return out
 
 
+def progress_fields(host: dict[str, Any]) -> dict[str, str]:
+    """The progress bar's numbers from one logged iteration: speed of training,
+    the share of this iteration's finished episodes that ended early (a fall,
+    a dropped or tilted payload), the payload's forward speed, the episode
+    return (``-`` until an episode has ended), the terrain level."""
+    ended = host.get("episode/count", 0.0)
+    early = sum(v for k, v in host.items() if k.startswith("event/") and k != "event/truncation")
+    out = {
+        "steps/s": f"{host.get('perf/steps_per_s', 0.0):.0f}",
+        "fell": f"{early / ended:.2f}" if ended else "-",
+        "v": f"{host.get('payload/forward_speed', 0.0):.2f}",
+        "return": f"{host.get('episode/return', 0.0):.2f}" if ended else "-",
+    }
+    if "curriculum/level_mean" in host:
+        out["level"] = f"{host['curriculum/level_mean']:.1f}"
+    return out
+
+
 def train(
     env: TeamEnv,
     cfg: TrainConfig,
@@ -591,14 +609,7 @@ def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from) -
                     )
                 writer.write(done_it, host)
                 last = host
-                bar.set_postfix(
-                    {
-                        "steps/s": f"{host['perf/steps_per_s']:.0f}",
-                        "return": f"{host['episode/return']:.2f}",
-                        "level": f"{host.get('curriculum/level_mean', 0):.1f}",
-                    },
-                    refresh=False,
-                )
+                bar.set_postfix(progress_fields(host), refresh=False)
             if done_it % cfg.checkpoint_every == 0 or last_one:
                 checkpoint.save(mgr, env, state)
                 export_policy(run_dir, state)  # a run cut short still leaves a policy

@@ -9,6 +9,24 @@ _FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler"
 if _FLAG not in _os.environ.get("XLA_FLAGS", ""):
     _os.environ["XLA_FLAGS"] = f"{_os.environ.get('XLA_FLAGS', '')} {_FLAG}=false".strip()
 
+
+def _import_mjx_quietly() -> None:
+    """``mujoco.mjx`` prints "Failed to import warp" twice when the optional
+    ``warp-lang`` is absent; the JAX implementation quadteam uses needs no
+    Warp, so those two lines are dropped (any other output is kept)."""
+    import contextlib
+    import io
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        import mujoco.mjx  # noqa: F401
+    for line in out.getvalue().splitlines():
+        if not line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
+            print(line)
+
+
+_import_mjx_quietly()
+
 from quadteam.config import ScenarioConfig, load_scenario  # noqa: E402
 from quadteam.env import State, TeamEnv, make_env  # noqa: E402
 

@@ -144,6 +144,6 @@ def compare(
 def read(out_stem: Path) -> tuple[list[dict], dict]:
     """The rows and the per-layout summary a :func:`compare` wrote."""
     out_stem = Path(out_stem)
-    rows = json.loads(out_stem.with_suffix(".json").read_text())
+    rows = json.loads(out_stem.with_name(out_stem.name + ".json").read_text())
     summary = json.loads(out_stem.with_name(out_stem.name + "-summary.json").read_text())
     return rows, summary

@@ -54,6 +54,20 @@ class CommandConfig:
 
     def __post_init__(self):
         validate(self, {f.name: ordered_pair() for f in dataclasses.fields(self)})
+        for name, limit, unit in COMMAND_LIMITS:
+            lo, hi = getattr(self, name)
+            why = f"must lie within +-{limit} {unit} (what four such robots can walk)"
+            require(-limit <= lo and hi <= limit, name, (lo, hi), why)
+
+
+# Commands beyond these are no walking gait of an ANYmal-sized robot (Table
+# II: legs of 2 x 0.25 m; legged_gym's ANYmal commands reach 1 m/s, 1 rad/s):
+# refused rather than trained or evaluated in silence.
+COMMAND_LIMITS = (
+    ("forward_speed", 2.0, "m/s"),
+    ("lateral_speed", 1.0, "m/s"),
+    ("yaw_rate", 1.0, "rad/s"),
+)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -22,13 +23,14 @@ import mujoco
 import numpy as np
 
 from quadteam import metrics, physics, rewards, spatial
-from quadteam.config import load_scenario, override_scenario
+from quadteam.config import COMMAND_LIMITS, load_scenario, override_scenario
 from quadteam.env import TeamEnv
 from quadteam.fileio import atomic_savez_compressed, atomic_write_text
 from quadteam.ppo import runner
 from quadteam.ppo.normalizer import preprocessor
 from quadteam.ppo.rollout import make_policy
 from quadteam.ppo.train import make_networks
+from quadteam.scene import MAX_PAYLOAD_MASS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,8 +68,14 @@ class EvalConfig:
             raise ValueError(f"joint_noise={self.joint_noise} must lie in [0, 0.5] rad")
         if self.episodes < 1:
             raise ValueError(f"episodes={self.episodes} must be at least 1")
-        if self.payload_mass is not None and self.payload_mass <= 0:
-            raise ValueError(f"payload_mass={self.payload_mass} must be positive")
+        if self.payload_mass is not None and not 0 < self.payload_mass <= MAX_PAYLOAD_MASS:
+            raise ValueError(
+                f"payload_mass={self.payload_mass} must lie in (0, {MAX_PAYLOAD_MASS:g}] kg"
+            )
+        for name, limit, unit in COMMAND_LIMITS:
+            value = getattr(self, name, None)  # EvalConfig has no lateral_speed
+            if value is not None and not -limit <= value <= limit:
+                raise ValueError(f"{name}={value} must lie within +-{limit} {unit}")
         physics.resolve_backend(self.backend)  # a ValueError naming an unknown one
         lo, hi = self.window
         if not 0 <= lo < hi:
@@ -99,14 +107,19 @@ def eval_env(run_dir: Path, ec: EvalConfig) -> TeamEnv:
 
 
 def evaluate(
-    run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True, trajectory: bool = True
-) -> dict:
+    run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True, trajectory: bool = True,
+    out_dir: Path | None = None,
+) -> dict:  # fmt: skip
     """Rolls out the run's final policy; writes and returns the summary.
 
     ``trajectory=False`` writes the summary alone (no ``.npz`` beside it).
+    ``out_dir`` (default ``run_dir/eval``) is checked for writing before the
+    rollout, so a read-only folder loses no work.
     """
     run_dir = Path(run_dir)
     trained, train_cfg = runner.load_config(run_dir)
+    out_dir = Path(out_dir) if out_dir is not None else run_dir / "eval"
+    writable_dir(out_dir)
     env = eval_env(run_dir, ec)
     nets = make_networks(env, train_cfg)
     params, stats = runner.load_policy(run_dir, nets.init(jax.random.PRNGKey(0)))
@@ -142,6 +155,7 @@ def evaluate(
             "yaw_rate": env.config.command.yaw_rate[0],
         },
         "zscale": env.config.terrain.initial_level * env.config.terrain.zscale_step,
+        "level": env.config.terrain.initial_level,
         "joint_noise": ec.joint_noise,
         "episodes": ec.episodes,
         "falls": int(np.sum(~survived)),
@@ -156,8 +170,7 @@ def evaluate(
         "events": {k: int(v) for k, v in traj["events"].items()},
         "metrics": tracking_metrics(traj, env.config.command, dt, ec.window),
     }
-    out_dir = run_dir / "eval"
-    out_dir.mkdir(exist_ok=True)
+    summary["outside_training"] = outside_training(summary, trained)
     tag = _tag(summary)
     summary["trajectory"] = f"{tag}.npz" if trajectory else None
     if trajectory:
@@ -170,8 +183,25 @@ def evaluate(
         )
     if video:
         summary["video"] = render_video(env, traj["qpos0"], out_dir / tag)
+    summary["out_dir"] = str(out_dir)
     atomic_write_text(out_dir / f"{tag}.json", json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def writable_dir(path: Path) -> Path:
+    """``path`` made if need be and checked for writing, or an OSError-free
+    ValueError naming it (before any work that would be lost)."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".write-check-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise ValueError(
+            f"cannot write in {path}: {e.strerror or e} (give --out DIR, a writable folder)"
+        ) from None
+    return path
 
 
 def _masked_mean(x: np.ndarray, mask: np.ndarray) -> float | None:
@@ -183,6 +213,27 @@ def _masked_mean(x: np.ndarray, mask: np.ndarray) -> float | None:
 def speed_text(speed: float | None) -> str:
     """A mean speed for a progress line: ``0.712 m/s``, or ``-`` where there is none."""
     return "-" if speed is None else f"{speed:.3f} m/s"
+
+
+def outside_training(summary: dict, trained) -> list[str]:
+    """What of an evaluation lies outside what the policy trained on: a command
+    beyond its range, another payload mass, a terrain level above the top one
+    its curriculum reached (``trained``: the run's ScenarioConfig)."""
+    notes = []
+    for name, unit in (("forward_speed", "m/s"), ("yaw_rate", "rad/s")):
+        value = summary["command"][name]
+        lo, hi = getattr(trained.command, name)
+        if not lo - 1e-9 <= value <= hi + 1e-9:
+            notes.append(f"{name} {value:g} {unit} is outside the trained {lo:g}-{hi:g}")
+    if summary["payload_mass"] != trained.scene.payload_mass:
+        notes.append(f"payload {summary['payload_mass']:g} kg, trained at "
+                     f"{trained.scene.payload_mass:g} kg")  # fmt: skip
+    top = trained.terrain.num_levels - 1
+    if summary["scenario"] == trained.name and summary.get("level", 0) > top:
+        notes.append(f"terrain level {summary['level']} is above the trained top level {top}")
+    if summary["scenario"] != trained.name:
+        notes.append(f"scenario {summary['scenario']}, trained on {trained.name}")
+    return notes
 
 
 def command_span(bounds: tuple[float, float]) -> list[float]:
@@ -214,8 +265,9 @@ def end_of_run(run_dir: Path, episodes: int = 64, seed: int = 1) -> list[dict]:
     ]
 
 
-def report(summaries: list[dict]) -> list[str]:
-    """A few lines that say how well an evaluated policy walks, and what to run next."""
+def report(summaries: list[dict], more: bool = True) -> list[str]:
+    """A few lines that say how well an evaluated policy walks, and (``more``)
+    what to run next."""
     lines = []
     for s in summaries:
         lo, hi = s["fall_rate_95ci"]
@@ -231,15 +283,17 @@ def report(summaries: list[dict]) -> list[str]:
             f"{v:g} m/s, {s['payload_mass']:g} kg: {s['falls']} / {s['episodes']} falls "
             f"(95 % interval {100 * lo:.0f}-{100 * hi:.0f} %), {speed_text}{turned}"
         )
-    if summaries:
-        run = summaries[0]["run_dir"]
+        lines += [f"  note: {n} (the policy never saw this)" for n in s.get("outside_training", [])]
+    if summaries and more:
+        run, py = summaries[0]["run_dir"], runner.python_command()
         mass = summaries[0]["payload_mass"]
         speeds = " ".join(f"{s['command']['forward_speed']:g}" for s in summaries)
+        out = summaries[0].get("out_dir", run + "/eval")
         lines += [
-            f"summaries: {run}/eval/   policy: {run}/policy.npz",
-            f"further: python -m train.evaluate {run} --speed V --payload-mass {mass:g} "
+            f"summaries: {out}/   policy: {run}/policy.npz",
+            f"further: {py} -m train.evaluate {run} --speed V --payload-mass {mass:g} "
             "--episodes 64 --seed 1",
-            f"   or:   python -m train.sweep {run} --masses 5 8 10 30 --speeds {speeds}",
+            f"   or:   {py} -m train.sweep {run} --masses 5 8 10 30 --speeds {speeds}",
         ]
     return lines
 
@@ -368,9 +422,11 @@ _NO_GL: str | None = None
 def render_video(env: TeamEnv, qpos: np.ndarray, stem: Path, fps: int = 50) -> str | None:
     """Renders ``qpos [T, nq]`` from the chase camera; returns the file or None.
 
-    Needs an OpenGL backend for MuJoCo's offscreen renderer (``MUJOCO_GL=egl``
-    on a GPU machine, ``osmesa`` on a CPU).  Without one it says so and
-    returns None; the trajectory is written regardless.
+    Needs an OpenGL backend for MuJoCo's offscreen renderer: ``MUJOCO_GL=egl``
+    (a GPU machine, or a CPU one with Mesa's EGL, Debian's ``libegl1`` and
+    ``libgl1-mesa-dri``).  Without one it says so and returns None; the
+    trajectory is written regardless.  The file is ``stem`` + ``.mp4`` (or
+    ``.gif``): the stem's own dots (``_j0.05``) are kept.
     """
     global _NO_GL
     model = env.mj_model
@@ -380,7 +436,11 @@ def render_video(env: TeamEnv, qpos: np.ndarray, stem: Path, fps: int = 50) -> s
         except Exception as e:  # noqa: BLE001 - every GL failure means the same here
             _NO_GL = str(e)
     if _NO_GL is not None:
-        print(f"no video: MuJoCo's offscreen renderer needs an OpenGL backend ({_NO_GL})")
+        hint = "" if os.environ.get("MUJOCO_GL") == "egl" else (
+            "; try MUJOCO_GL=egl (Debian: libegl1 libgl1-mesa-dri)"
+        )  # fmt: skip
+        print(f"no video: MuJoCo's offscreen renderer needs an OpenGL backend "
+              f"({_NO_GL.splitlines()[0] if _NO_GL else 'unknown'}){hint}")  # fmt: skip
         return None
     data = mujoco.MjData(model)
     every = max(1, int(round(1.0 / (fps * env.dt))))
@@ -394,12 +454,12 @@ def render_video(env: TeamEnv, qpos: np.ndarray, stem: Path, fps: int = 50) -> s
     try:
         import imageio.v2 as imageio
 
-        path = stem.with_suffix(".mp4")
+        path = stem.with_name(stem.name + ".mp4")
         imageio.mimwrite(path, frames, fps=fps)
     except Exception:  # noqa: BLE001 - no imageio or no ffmpeg: fall back to GIF
         from PIL import Image
 
-        path = stem.with_suffix(".gif")
+        path = stem.with_name(stem.name + ".gif")
         images = [Image.fromarray(f) for f in frames]
         images[0].save(path, save_all=True, append_images=images[1:], duration=1000 // fps, loop=0)
     return str(path)

@@ -203,7 +203,7 @@ def plot_comparison(out_stem: Path, out: Path | None = None) -> Path:
 
     out_stem = Path(out_stem)
     rows, summary = compare.read(out_stem)
-    out = out or out_stem.with_suffix(".png")
+    out = out or Path(out_stem).with_name(Path(out_stem).name + ".png")
     layouts = list(summary)
     fig, axes = plt.subplots(1, 3, figsize=(15, 3.8))
     for ax, key, label in ((axes[0], "joint_jerk", "joint jerk (rad²/s⁶)"),

@@ -51,11 +51,17 @@ LAYOUT_MARGIN = 0.1  # every support ends at least this far inside the payload's
 MIN_ROBOT_SPACING = 0.8  # m between neighbouring vertices: a robot's length, legs included
 FOOT_RADIUS = 0.03  # robot.xml foot sphere
 NUM_FEET = 4
+# kg: heavier, the payload outweighs the four 30 kg robots under it (Table II)
+# by more than half again; no gait carries that, so it is refused, not tried.
+MAX_PAYLOAD_MASS = 200.0
 
 
 _SCENE_RULES = {
     "num_agents": between(MIN_AGENTS, MAX_AGENTS),
-    "payload_mass": POSITIVE,
+    "payload_mass": (
+        lambda v: 0 < v <= MAX_PAYLOAD_MASS,
+        f"must lie in (0, {MAX_PAYLOAD_MASS:g}] kg",
+    ),
     "payload_size": each(POSITIVE),
     "vertex_inset": POSITIVE,
     "friction": POSITIVE,

@@ -58,8 +58,10 @@ class SweepConfig:
                 raise ValueError(f"{field} needs at least one value")
         if any(m is None or not m > 0 for m in self.masses):
             raise ValueError(f"masses={self.masses} must all be positive")
-        if not self.name or "/" in self.name:
-            raise ValueError(f"name={self.name!r} must be a plain file stem")
+        if not self.name or "/" in self.name or "\\" in self.name or self.name.startswith("."):
+            raise ValueError(
+                f"name={self.name!r} must be a plain file stem (no '/', not starting with '.')"
+            )
 
 
 def row(summary: dict) -> dict:
@@ -115,9 +117,11 @@ def write_table(stem: Path, rows: list[dict], columns: tuple[str, ...] = COLUMNS
     w = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
     w.writeheader()
     w.writerows(rows)
-    atomic_write_text(stem.with_suffix(".csv"), buf.getvalue())
-    atomic_write_text(stem.with_suffix(".json"), json.dumps(rows, indent=2) + "\n")
+    # with_name, not with_suffix: a stem may hold dots of its own ("v0.5").
+    atomic_write_text(stem.with_name(stem.name + ".csv"), buf.getvalue())
+    atomic_write_text(stem.with_name(stem.name + ".json"), json.dumps(rows, indent=2) + "\n")
 
 
 def read_table(stem: Path) -> list[dict]:
-    return json.loads(Path(stem).with_suffix(".json").read_text())
+    stem = Path(stem)
+    return json.loads(stem.with_name(stem.name + ".json").read_text())

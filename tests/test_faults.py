@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parent.parent
 TINY = [
     "--config", "cpu", "--scenario", "straight", "--backend", "mujoco",
     "--num_envs", "4", "--unroll_length", "5", "--num_minibatches", "2", "--num_epochs", "1",
-    "--hidden", "32,32", "--no-progress",
+    "--hidden", "32,32", "--no-progress", "--final-eval", "0", "--std_anneal_to", "0",
 ]  # fmt: skip
 ENV = {
     **os.environ,

@@ -257,3 +257,58 @@ def test_data_parallel_over_two_cpu_devices():
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result["devices"] == 2 and result["env_shards"] == 2
     assert np.isfinite(result["reward"])
+
+
+def test_std_ceiling_worked_example():
+    """init_std 0.5 -> 0.1 over iterations 500-900 of 1000: geometric, so the
+    middle (700) is sqrt(0.5 x 0.1) = 0.2236; none before 500, 0.1 after 900."""
+    from quadteam.ppo.train import std_ceiling
+
+    cfg = TrainConfig(num_iterations=1000, std_anneal_to=0.1, std_anneal_start=0.5,
+                      std_anneal_end=0.9, network=NetworkConfig(init_std=0.5))  # fmt: skip
+    at = {i: float(std_ceiling(jp.int32(i), cfg)) for i in (0, 499, 500, 700, 900, 1000)}
+    assert at[0] == at[499] == float("inf")
+    assert at[500] == pytest.approx(0.5, rel=1e-6)
+    assert at[700] == pytest.approx(0.5**0.5 * 0.1**0.5, rel=1e-5)
+    assert at[900] == at[1000] == pytest.approx(0.1, rel=1e-6)
+    off = dataclasses.replace(cfg, std_anneal_to=0.0)
+    assert float(std_ceiling(jp.int32(950), off)) == float("inf")
+
+
+def test_noise_schedule_holds_the_acting_std_under_its_ceiling():
+    """The std the policy acts with follows the ceiling down, and the trained
+    params end at the last ceiling (what policy.npz holds); the schedule off,
+    the same iterations leave the std near its start."""
+    from quadteam.ppo.train import std_ceiling
+
+    cfg = dataclasses.replace(
+        SMALL, num_iterations=6, std_anneal_to=0.05, std_anneal_start=0.0, std_anneal_end=0.5,
+        network=NetworkConfig(hidden=(32, 32), init_std=0.5),
+    )  # fmt: skip
+    trainer = make_train(PointTeam(), cfg)
+    state = trainer.init(jax.random.PRNGKey(0))
+    seen = []
+    for i in range(cfg.num_iterations):
+        state, metrics = trainer.iteration(state)
+        seen.append(float(metrics["policy/std"]))
+        ceiling = float(std_ceiling(jp.int32(i), cfg))
+        assert seen[-1] <= ceiling * (1 + 1e-5), (i, seen[-1], ceiling)
+        assert float(metrics["policy/std_ceiling"]) == pytest.approx(ceiling, rel=1e-6)
+    # Under the ceiling the std is still learned (it may sit a little below).
+    assert 0.04 < seen[-1] <= 0.05 * (1 + 1e-5)
+    assert seen[0] > 0.4 and all(b <= a * (1 + 1e-3) for a, b in zip(seen[1:], seen[2:]))
+    final_std = np.exp(np.asarray(state.params["policy"]["log_std"]))
+    assert final_std.max() <= 0.05 * (1 + 1e-5)
+    free = make_train(PointTeam(), dataclasses.replace(cfg, std_anneal_to=0.0))
+    s, m = free.iteration(free.init(jax.random.PRNGKey(0)))
+    assert float(m["policy/std"]) > 0.4
+    assert float(m["policy/std_ceiling"]) > 1e8  # off: no ceiling (inf, logged finite)
+
+
+@pytest.mark.parametrize(
+    "fields", [{"std_anneal_to": -0.1}, {"std_anneal_start": 1.5},
+               {"std_anneal_start": 0.8, "std_anneal_end": 0.5}],
+)  # fmt: skip
+def test_bad_noise_schedule_names_the_field(fields):
+    with pytest.raises(ValueError, match="std_anneal"):
+        TrainConfig(**fields)

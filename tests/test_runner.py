@@ -27,7 +27,7 @@ ARGS = [
     "--config", "cpu", "--scenario", "terrain", "--env", "zscale_max=0.1",
     "--num_envs", "4", "--unroll_length", "5", "--num_minibatches", "2",
     "--checkpoint_every", "2", "--curriculum_every", "1", "--hidden", "32,32",
-    "--no-progress",
+    "--no-progress", "--final-eval", "0", "--std_anneal_to", "0",
 ]  # fmt: skip
 
 
@@ -108,7 +108,17 @@ def test_fine_tuning_starts_from_the_given_policy(runs, tmp_path):
     whichever physics trained it), recorded in init_from.json."""
     whole, _ = runs
     tuned = tmp_path / "tuned"
-    args = [*ARGS, "--backend", "mujoco", "--num_iterations", "1", "--learning_rate", "1e-12"]
+    args = [
+        *ARGS,
+        "--backend",
+        "mujoco",
+        "--num_iterations",
+        "1",
+        "--learning_rate",
+        "1e-12",
+        "--learning_rate_schedule",
+        "fixed",
+    ]  # fmt: skip (the adaptive rate floors at 1e-5)
     train_cli.main([*args, "--init-from", str(whole), "--run-dir", str(tuned)])
     with np.load(whole / "policy.npz") as src, np.load(tuned / "policy.npz") as new:
         for k in src.files:
@@ -123,6 +133,23 @@ def test_fine_tuning_starts_from_the_given_policy(runs, tmp_path):
     assert info["source_iteration"] == 4
     assert info["source_env_steps"] == runner.read_metrics(whole)[-1]["env_steps"]
     assert info["reset_std"] is None
+    # The whole actor-critic: the critic as the source's checkpoint 4 left it
+    # (moved by 1e-12 a step at most), Adam's moments carried (its step count
+    # goes on from the source's: 4 epochs x 2 minibatches an iteration).
+    assert info["critic"] == str(whole / "checkpoints" / "4")
+    src, new = _checkpoint_tree(whole, 4), _checkpoint_tree(tuned, 1)
+    for a, b in zip(jax.tree.leaves(src["params"]["value"]),
+                    jax.tree.leaves(new["params"]["value"]), strict=True):  # fmt: skip
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), atol=1e-8)
+    count = lambda t: int(t["opt_state"]["inner_state"][0]["count"])  # noqa: E731
+    assert count(new) == count(src) + 8
+    # The rate is the new run's own.
+    np.testing.assert_allclose(float(new["opt_state"]["hyperparams"]["learning_rate"]), 1e-12)
+    # A policy file without its run's checkpoint: the critic starts fresh, and it says so.
+    bare = tmp_path / "bare.npz"
+    bare.write_bytes((whole / "policy.npz").read_bytes())
+    warm = runner.WarmStart.of(bare)
+    assert warm.critic is None and "start fresh" in warm.describe()
     # A fresh run of the same seed does not start there.
     fresh = tmp_path / "fresh"
     train_cli.main([*args, "--run-dir", str(fresh)])

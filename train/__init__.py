@@ -1,0 +1,24 @@
+"""Command-line entry points: ``python -m train.train | evaluate | sweep | compare``."""
+
+import signal
+import sys
+import threading
+
+
+def _starting(signum, frame):
+    print("interrupted while starting: nothing was written", file=sys.stderr, flush=True)
+    raise SystemExit(130)
+
+
+def exit_quietly_while_starting() -> None:
+    """Ctrl-C during the seconds the imports take (JAX, MuJoCo) exits with one
+    line and code 130 instead of a ``KeyboardInterrupt`` traceback; call first
+    thing in a ``__main__`` module, then :func:`restore_interrupts` once started."""
+    signal.signal(signal.SIGINT, _starting)
+
+
+def restore_interrupts() -> None:
+    """Ctrl-C raises ``KeyboardInterrupt`` again (in the main thread only)."""
+    if threading.current_thread() is threading.main_thread():
+        if signal.getsignal(signal.SIGINT) is _starting:
+            signal.signal(signal.SIGINT, signal.default_int_handler)

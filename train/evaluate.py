@@ -7,13 +7,19 @@ trajectory, a summary and a video under ``RUN_DIR/eval/``.
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # Ctrl-C while JAX loads: one line, not a traceback
+    from train import exit_quietly_while_starting
+
+    exit_quietly_while_starting()
+
 import argparse
 import json
 import sys
 from pathlib import Path
 
 from quadteam import physics
-from quadteam.evaluate import EvalConfig, evaluate
+from quadteam.evaluate import EvalConfig, _tag, evaluate, report
+from train import restore_interrupts
 
 
 def add_rollout_args(p: argparse.ArgumentParser) -> None:
@@ -45,18 +51,38 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--yaw-rate", type=float, default=None, help="commanded yaw rate (rad/s)")
     p.add_argument("--level", type=int, default=None, help="terrain level (zScale / 0.05)")
     p.add_argument("--no-video", action="store_true")
+    p.add_argument(
+        "--out", type=Path, default=None, metavar="DIR",
+        help="write the summary, trajectory and video here (default RUN_DIR/eval; a run "
+        "committed under results/ keeps its tracked files unless it is named)",
+    )  # fmt: skip
+    p.add_argument("--json", action="store_true", help="print the whole summary as JSON")
     add_rollout_args(p)
     args = p.parse_args(argv)
+    restore_interrupts()
     try:
         ec = EvalConfig(
             scenario=args.scenario, payload_mass=args.payload_mass, forward_speed=args.speed,
             yaw_rate=args.yaw_rate, level=args.level, episodes=args.episodes, seed=args.seed,
             backend=args.backend, deterministic=not args.stochastic, joint_noise=args.joint_noise,
         )  # fmt: skip
-        summary = evaluate(args.run_dir, ec, video=not args.no_video)
+        print(f"evaluating {args.run_dir}: {ec.episodes} episodes "
+              f"({'mean' if ec.deterministic else 'stochastic'} policy, "
+              f"{physics.resolve_backend(ec.backend)} physics; compiling first)...",
+              flush=True)  # fmt: skip
+        summary = evaluate(args.run_dir, ec, video=not args.no_video, out_dir=args.out)
     except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
-    print(json.dumps(summary, indent=2))
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        for line in report([summary], more=False):
+            print(line)
+    out = Path(summary["out_dir"])
+    tag = _tag(summary)
+    wrote = [out / f"{tag}.json"] + ([out / summary["trajectory"]] if summary["trajectory"] else [])
+    wrote += [Path(summary["video"])] if summary.get("video") else []
+    print("wrote " + ", ".join(str(w) for w in wrote), flush=True)
     return summary
 
 

@@ -12,6 +12,11 @@ checkpoint and says how to resume it (exit code 130 or 143).
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # Ctrl-C while JAX loads: one line, not a traceback
+    from train import exit_quietly_while_starting
+
+    exit_quietly_while_starting()
+
 import argparse
 import dataclasses
 import re
@@ -27,6 +32,7 @@ from quadteam.ppo import runner
 from quadteam.ppo.checkpoint import CheckpointError
 from quadteam.ppo.networks import NetworkConfig
 from quadteam.ppo.train import TrainConfig
+from train import restore_interrupts
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 
@@ -116,6 +122,15 @@ class _Renamed(argparse.Action):
         setattr(namespace, self.dest, values)
 
 
+# What a config file may hold: these top-level keys and three tables.
+_CONFIG_KEYS = {"scenario", "time_limit_s", "final_eval_episodes", "backend"}
+_CONFIG_TABLES = {
+    "train": {f.name for f in dataclasses.fields(TrainConfig) if f.name != "network"},
+    "network": {f.name for f in dataclasses.fields(NetworkConfig)},
+    "env": None,  # scenario fields: checked by name when the scenario is built
+}
+
+
 def _read_config(name: str) -> dict:
     path = Path(name) if name.endswith(".toml") else CONFIG_DIR / f"{name}.toml"
     if not path.is_file():
@@ -123,9 +138,26 @@ def _read_config(name: str) -> dict:
         raise SystemExit(f"error: --config {name}: no such config file ({known}, or a .toml path)")
     try:
         with path.open("rb") as f:
-            return tomllib.load(f)
+            tree = tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise SystemExit(f"error: --config {path}: not valid TOML: {e}") from None
+    for key, value in tree.items():
+        if key in _CONFIG_TABLES:
+            allowed = _CONFIG_TABLES[key]
+            if not isinstance(value, dict):
+                raise SystemExit(f"error: --config {path}: [{key}] must be a table")
+            unknown = sorted(set(value) - allowed) if allowed is not None else []
+            if unknown:
+                raise SystemExit(
+                    f"error: --config {path}: [{key}] has no field {', '.join(unknown)} "
+                    f"(known: {', '.join(sorted(allowed))})"
+                )
+        elif key not in _CONFIG_KEYS:
+            raise SystemExit(
+                f"error: --config {path}: unknown key {key!r} (top-level keys: "
+                f"{', '.join(sorted(_CONFIG_KEYS))}; tables: {', '.join(_CONFIG_TABLES)})"
+            )
+    return tree
 
 
 def _hidden(text: str) -> tuple[int, ...]:
@@ -210,6 +242,14 @@ def _time_limit(value):
     return value
 
 
+# What a run can end in that is the user's to fix: one line each, no traceback.
+RUN_ERRORS = (
+    FileExistsError, CheckpointError, runner.TrainingDiverged, runner.RunDirInUse,
+    runner.WarmStartMismatch, runner.MetricsUnreadable, runner.RunStorageError,
+    runner.NothingToResume,
+)  # fmt: skip
+
+
 def _final_eval_episodes(value) -> int:
     """The end-of-run evaluation's episodes (0: none), or ValueError naming it."""
     if value is None:
@@ -245,14 +285,15 @@ def _run(
             env, cfg, run_dir, resume=resume, progress=not args.no_progress,
             time_limit_s=time_limit, init_from=init,
         )  # fmt: skip
-    except (
-        FileExistsError, CheckpointError, runner.TrainingDiverged,
-        runner.RunDirInUse, runner.WarmStartMismatch, runner.MetricsUnreadable,
-    ) as e:  # fmt: skip
+    except RUN_ERRORS as e:
         raise SystemExit(f"error: {e}") from None
+    except runner.RunFinished as e:
+        print(str(e), flush=True)
+        return {}
     except runner.TrainingInterrupted as e:
         print(str(e), file=sys.stderr, flush=True)
-        _final_eval(run_dir, final_eval)
+        if not e.abandoned:
+            _final_eval(run_dir, final_eval)
         raise SystemExit(e.exit_code) from None
     _final_eval(run_dir, final_eval)
     return last
@@ -260,6 +301,7 @@ def _run(
 
 def main(argv: list[str] | None = None) -> dict:
     argv = sys.argv[1:] if argv is None else list(argv)
+    restore_interrupts()  # past the imports, Ctrl-C is KeyboardInterrupt again
     args = build_parser().parse_args(_attach_negative_numbers(argv))
     try:
         if args.resume is not None:
@@ -267,6 +309,13 @@ def main(argv: list[str] | None = None) -> dict:
             overrides = _resume_overrides(args, train_cfg)
             changed = {k: v for k, v in overrides.items() if v != getattr(train_cfg, k)}
             train_cfg = dataclasses.replace(train_cfg, **overrides)
+            try:  # refused before anything is built or rewritten (runner.train checks again)
+                runner.check_resume(args.resume, train_cfg)
+            except runner.RunFinished as e:
+                print(str(e), flush=True)
+                return {}
+            except (runner.NothingToResume, runner.MetricsUnreadable) as e:
+                raise SystemExit(f"error: {e}") from None
             for k, v in changed.items():  # config.json records them (runner.save_config)
                 print(f"resume: {k} changes to {v!r}", flush=True)
             if args.backend is not None:  # the physics may change on resume (sim-to-sim)
@@ -283,7 +332,7 @@ def main(argv: list[str] | None = None) -> dict:
         env_overrides = dict(file_cfg.get("env", {}))
         for item in args.env:
             if "=" not in item:
-                raise SystemExit(f"--env {item!r}: expected NAME=VALUE")
+                raise SystemExit(f"error: --env {item!r}: expected NAME=VALUE")
             name, value = item.split("=", 1)
             env_overrides[name.strip()] = _parse_value(value.strip())
         fields = dict(file_cfg.get("train", {}))
@@ -307,7 +356,11 @@ def main(argv: list[str] | None = None) -> dict:
         final_eval = _final_eval_episodes(
             args.final_eval if args.final_eval is not None else file_cfg.get("final_eval_episodes")
         )
-        backend = args.backend or env_overrides.pop("backend", None) or file_cfg.get("backend")
+        given = [b for b in (args.backend, env_overrides.pop("backend", None),
+                             file_cfg.get("backend")) if b is not None]  # fmt: skip
+        for b in given:  # each spelling is checked, the first one wins
+            physics.resolve_backend(b)
+        backend = given[0] if given else None
         # Recorded resolved in config.json: the run says which physics trained it.
         env_overrides["backend"] = physics.resolve_backend(backend or "auto")
         env = quadteam.make_env(load_scenario(scenario, **env_overrides))
@@ -322,8 +375,6 @@ def main(argv: list[str] | None = None) -> dict:
         or Path("runs") / f"{scenario}-{train_cfg.layout}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
     print(f"run directory: {run_dir} (physics: {env.backend})", flush=True)
-    if args.init_from is not None:
-        print(f"fine-tuning from {args.init_from}", flush=True)
     if time_limit is not None:
         print(f"time limit: {time_limit:.0f} s of training (compilation excluded)", flush=True)
     last = _run(env, train_cfg, run_dir, False, args, time_limit, init, final_eval)
@@ -341,5 +392,5 @@ if __name__ == "__main__":
     try:
         main(sys.argv[1:])
     except KeyboardInterrupt:  # Ctrl-C before the run owns its directory (building the env)
-        print("interrupted before training started: nothing was written", file=sys.stderr)
+        print("interrupted before training started: nothing was trained", file=sys.stderr)
         raise SystemExit(130) from None

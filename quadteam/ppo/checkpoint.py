@@ -128,6 +128,12 @@ def set_aside_damaged(directory: Path) -> list[tuple[Path, str]]:
     return moved
 
 
+def read_raw(step_dir: Path) -> dict:
+    """Checkpoint ``step_dir`` as saved, without a template: nested dicts and
+    lists of arrays (a warm start reads the parts it can use from it)."""
+    return ocp.StandardCheckpointer().restore((Path(step_dir) / "default").resolve())
+
+
 def restore(mgr: ocp.CheckpointManager, env: Any, template: TrainState) -> TrainState:
     """Restores the latest complete checkpoint onto ``template``'s structure and shardings."""
     step = mgr.latest_step()

@@ -20,6 +20,7 @@ at the end of its iteration with a checkpoint (:class:`TrainingInterrupted`).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import fcntl
 import gzip
@@ -29,6 +30,7 @@ import json
 import math
 import os
 import signal
+import sys
 import threading
 import time
 import zipfile
@@ -72,6 +74,18 @@ class WarmStartMismatch(ValueError):
     """The policy to start from does not fit this run's networks."""
 
 
+class RunStorageError(OSError):
+    """A run directory that cannot be written (read-only, full, gone)."""
+
+
+class NothingToResume(ValueError):
+    """A resume that would train nothing, or has no checkpoint to start from."""
+
+
+class RunFinished(Exception):
+    """A resume of a run that already has all its iterations (not an error)."""
+
+
 # Settings of the run a policy came from that must equal the new run's: the
 # policy's inputs and outputs mean something else otherwise (shapes alone do
 # not show it).
@@ -84,17 +98,23 @@ _SAME_MEANING = {
 
 @dataclasses.dataclass(frozen=True)
 class WarmStart:
-    """Start a new run from another run's policy (fine-tuning).
+    """Start a new run from another run (fine-tuning): the whole actor-critic.
 
     The policy trees and observation statistics come from ``path``'s
-    ``policy.npz``; the value network, the optimizer (Adam's moments, the
-    adaptive rate back at ``TrainConfig.learning_rate``), the RNG and the
-    environments start fresh, as in brax's ``restore_params`` and rsl_rl's
-    ``load_run``.  The statistics keep their count, so they move as slowly as
-    they did at the end of the source run.  ``reset_std`` sets every action
-    std of the loaded policy (exploration for the new task); None keeps the
-    learned one.  Built by :meth:`of`, which reads and checks the file once
-    (what is applied is what was hashed).
+    ``policy.npz``.  Where the source run's checkpoint of that iteration is
+    beside it (``checkpoints/<iteration>``, intact), the value network and
+    Adam's moments and step count come from it too, as rsl_rl's ``load``
+    restores the whole actor-critic: a fresh critic steering a trained policy
+    raised a terrain team's falls from 6 / 64 to 40-43 / 64 (docs/lab-log.md,
+    "What a restart costs").  The learning rate starts at the new run's
+    ``TrainConfig.learning_rate`` (the source's last rate is recorded).
+    Without such a checkpoint (a bare file, a committed run) the critic and
+    optimizer start fresh, and :meth:`describe` says so.  The RNG and the
+    environments always start fresh.  The statistics keep their count, so
+    they move as slowly as they did at the end of the source run.
+    ``reset_std`` sets every action std of the loaded policy (exploration for
+    the new task); None keeps the learned one.  Built by :meth:`of`, which
+    reads and checks the files once (what is applied is what was hashed).
     """
 
     path: Path  # the policy.npz file
@@ -103,6 +123,8 @@ class WarmStart:
     source: dict[str, Any]  # what init_from.json records about the source run
     source_config: dict | None  # the source run's config.json, when beside the file
     reset_std: float | None = None
+    critic: dict | None = None  # from the source's checkpoint: value params, opt_state
+    critic_from: str | None = None  # that checkpoint, or why there is none
 
     @classmethod
     def of(cls, source: str | os.PathLike, reset_std: float | None = None) -> WarmStart:
@@ -118,17 +140,7 @@ class WarmStart:
         if reset_std is not None and not (math.isfinite(reset_std) and reset_std > 0):
             raise ValueError(f"--init-std {reset_std!r} must be a finite number > 0")
         data = path.read_bytes()
-        try:
-            with np.load(io.BytesIO(data)) as f:
-                arrays = {k: np.asarray(f[k]) for k in f.files}
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-            raise ValueError(f"--init-from {path}: not a readable policy file ({e})") from None
-        missing = [k for k in _STATS_KEYS if k not in arrays]
-        if missing or not any(k.startswith("policy/") for k in arrays):
-            raise ValueError(
-                f"--init-from {path}: not a policy file of this project (no "
-                f"{', '.join(missing) or 'policy/ arrays'})"
-            )
+        arrays = read_policy_arrays(path, data, "--init-from ")
         source_config = None
         config_path = path.parent / CONFIG_FILE
         if config_path.is_file():
@@ -149,13 +161,29 @@ class WarmStart:
         elif rows:  # a file older than its iteration record: the run's last row
             info["source_env_steps"] = rows[-1].get("env_steps")
             info["source_env_steps_from"] = "the last metrics row"
+        critic, critic_from = _read_critic(path.parent, iteration)
+        info["critic"] = critic_from
         return cls(path.resolve(), arrays, hashlib.sha256(data).hexdigest(), info,
-                   source_config, reset_std)  # fmt: skip
+                   source_config, reset_std, critic, critic_from)  # fmt: skip
+
+    def describe(self) -> str:
+        """One line: what the new run starts from."""
+        if self.critic is None:
+            return (f"policy and observation statistics from {self.path}; the critic and "
+                    f"optimizer start fresh ({self.critic_from}: --value_warmup_iterations "
+                    "fits the new critic first)")  # fmt: skip
+        return (f"policy, observation statistics, critic and Adam's moments from "
+                f"{self.critic_from}")  # fmt: skip
 
     def check(self, env: TeamEnv, cfg: TrainConfig, trainer) -> None:
         """Refuses a policy that does not fit ``trainer``'s networks, or whose run's
         observations or actions meant something else (nothing is computed)."""
-        self._fit(jax.eval_shape(trainer.nets.init, jax.random.PRNGKey(0)))
+        template = jax.eval_shape(trainer.nets.init, jax.random.PRNGKey(0))
+        self._fit(template)
+        if self.critic is not None:
+            _fit_raw(self.critic["params"]["value"], template["value"], "value")
+            _fit_raw(self.critic["opt_state"], jax.eval_shape(trainer.init_opt, template),
+                     "opt_state")  # fmt: skip
         want = (env.num_agents, env.observation_size)
         if self.arrays["normalizer/mean"].shape != want:
             raise WarmStartMismatch(
@@ -186,10 +214,19 @@ class WarmStart:
             log_std = policy["log_std"]
             policy = {**policy, "log_std": np.full(log_std.shape, math.log(self.reset_std),
                                                   log_std.dtype)}  # fmt: skip
-        params = jax.tree.map(
-            lambda new, old: np.asarray(new, old.dtype), {**params, "policy": policy}, state.params
-        )
-        return state.replace(params=params, normalizer=stats)
+        params = {**params, "policy": policy}
+        opt_state = state.opt_state
+        if self.critic is not None:
+            params["value"] = _fit_raw(self.critic["params"]["value"], state.params["value"],
+                                       "value")  # fmt: skip
+            opt_state = _fit_raw(self.critic["opt_state"], state.opt_state, "opt_state")
+            # The rate is the new run's own (TrainConfig.learning_rate).
+            rate = state.opt_state.hyperparams["learning_rate"]
+            opt_state = opt_state._replace(
+                hyperparams={**opt_state.hyperparams, "learning_rate": rate}
+            )
+        params = jax.tree.map(lambda new, old: np.asarray(new, old.dtype), params, state.params)
+        return state.replace(params=params, normalizer=stats, opt_state=opt_state)
 
     def _fit(self, template):
         try:
@@ -217,21 +254,85 @@ class WarmStart:
         atomic_write_text(run_dir / INIT_FILE, json.dumps(info, indent=2) + "\n")
 
 
+def _read_critic(run_dir: Path, iteration: int | None) -> tuple[dict | None, str]:
+    """The value params and optimizer state of ``run_dir``'s checkpoint ``iteration``
+    (raw nested dicts), and where they came from; or None and why not."""
+    if iteration is None:
+        return None, "the policy file names no iteration"
+    step_dir = run_dir / CHECKPOINT_DIR / str(iteration)
+    if not step_dir.is_dir():
+        return None, f"no checkpoint {iteration} beside it"
+    damage = checkpoint.verify(step_dir)
+    if damage is not None:
+        return None, f"checkpoint {step_dir} is damaged ({damage})"
+    try:
+        tree = checkpoint.read_raw(step_dir)
+        critic = {"params": {"value": tree["params"]["value"]}, "opt_state": tree["opt_state"]}
+    except Exception as e:  # noqa: BLE001 - any unreadable checkpoint means the same here
+        return None, f"checkpoint {step_dir} is unreadable ({type(e).__name__})"
+    return jax.tree.map(np.asarray, critic), str(step_dir)
+
+
+def _fit_raw(raw: Any, template: Any, what: str) -> Any:
+    """``raw`` (a checkpoint's nested dicts and lists) on ``template``'s structure,
+    leaf by leaf by key path; a WarmStartMismatch naming the first leaf that
+    is missing or of another shape."""
+    leaves = []
+    for path, leaf in jax.tree_util.tree_leaves_with_path(template):
+        node = raw
+        for k in path:
+            name = getattr(k, "key", getattr(k, "name", getattr(k, "idx", None)))
+            try:
+                node = node[name] if not isinstance(node, list | tuple) else node[int(name)]
+            except (KeyError, IndexError, TypeError, ValueError):
+                node = None
+                break
+        shown = what + jax.tree_util.keystr(path)
+        if node is None or np.shape(node) != tuple(leaf.shape):
+            raise WarmStartMismatch(
+                f"--init-from: the source checkpoint's {shown} does not fit this run "
+                f"({'missing' if node is None else np.shape(node)} against {tuple(leaf.shape)})"
+            )
+        leaves.append(np.asarray(node, leaf.dtype))
+    return jax.tree_util.tree_unflatten(jax.tree.structure(template), leaves)
+
+
 class TrainingInterrupted(RuntimeError):
     """SIGINT or SIGTERM stopped the run after a checkpointed iteration."""
 
-    def __init__(self, signum: int, run_dir: Path, step: int | None, last: dict[str, Any]):
+    def __init__(
+        self, signum: int, run_dir: Path, step: int | None, last: dict[str, Any],
+        abandoned: bool = False,
+    ):  # fmt: skip
         self.signum, self.run_dir, self.step, self.last = signum, run_dir, step, last
+        self.abandoned = abandoned
         name = signal.Signals(signum).name
-        super().__init__(
-            f"{name}: stopped after iteration {step}, checkpoint {step} in "
-            f"{run_dir / CHECKPOINT_DIR}; resume with: python -m train.train --resume {run_dir}"
-        )
+        resume = f"resume with: {python_command()} -m train.train --resume {run_dir}"
+        if not abandoned:
+            message = (f"{name}: stopped after iteration {step}, checkpoint {step} in "
+                       f"{run_dir / CHECKPOINT_DIR}; {resume}")  # fmt: skip
+        elif step is None:
+            message = f"{name} again: stopped before the first checkpoint; nothing to resume"
+        else:
+            message = (f"{name} again: stopped mid-iteration; the latest checkpoint is {step} "
+                       f"in {run_dir / CHECKPOINT_DIR}; {resume}")  # fmt: skip
+        super().__init__(message)
 
     @property
     def exit_code(self) -> int:
         """The shell's convention for a death by this signal (130 for SIGINT, 143 for SIGTERM)."""
         return 128 + self.signum
+
+
+def python_command() -> str:
+    """How to call this Python again in a printed hint: ``.venv/bin/python`` when
+    running from the project's virtual environment, else ``python``."""
+    exe = Path(sys.executable)
+    try:
+        rel = exe.relative_to(Path.cwd())
+    except ValueError:
+        return "python"
+    return str(rel) if rel.parts and rel.parts[0] == ".venv" else "python"
 
 
 def claim(run_dir: Path):
@@ -242,8 +343,14 @@ def claim(run_dir: Path):
     directory stuck, and a second writer is refused at once.
     """
     run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    f = (run_dir / LOCK_FILE).open("a+")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        f = (run_dir / LOCK_FILE).open("a+")
+    except OSError as e:
+        raise RunStorageError(
+            f"cannot write in {run_dir}: {e.strerror or e} (a run directory must be writable; "
+            "choose another --run-dir, or copy the run somewhere writable)"
+        ) from None
     try:
         fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
@@ -335,6 +442,47 @@ def truncate_metrics(run_dir: Path, iteration: int) -> None:
     (run_dir / METRICS_ARCHIVE).unlink(missing_ok=True)
 
 
+def complete_checkpoints(run_dir: Path) -> list[int]:
+    """The steps of ``run_dir``'s complete, intact checkpoints, oldest first
+    (a save killed midway leaves only a temporary directory; nothing is moved)."""
+    d = Path(run_dir) / CHECKPOINT_DIR
+    if not d.is_dir():
+        return []
+    steps = sorted(int(p.name) for p in d.iterdir() if p.is_dir() and p.name.isdigit())
+    return [s for s in steps if checkpoint.verify(d / str(s)) is None]
+
+
+def check_resume(run_dir: Path, cfg: TrainConfig) -> int:
+    """The iteration a resume of ``run_dir`` to ``cfg.num_iterations`` starts from.
+
+    Checked before anything is built or written: damaged metrics
+    (:class:`MetricsUnreadable`), no complete checkpoint, or nothing left to
+    train (:class:`NothingToResume`); a run that already has every iteration
+    raises :class:`RunFinished`.
+    """
+    run_dir = Path(run_dir)
+    resume_metrics(run_dir)
+    steps = complete_checkpoints(run_dir)
+    if not steps:
+        hint = (f"; to train on from its policy, start a new run with --init-from {run_dir}"
+                if (run_dir / POLICY_FILE).exists() else "")  # fmt: skip
+        raise NothingToResume(
+            f"no complete checkpoint in {run_dir / CHECKPOINT_DIR} to resume from{hint}"
+        )
+    done = steps[-1]
+    if cfg.num_iterations < done:
+        raise NothingToResume(
+            f"{run_dir} has done {done} iterations: --num_iterations {cfg.num_iterations} "
+            "would train none (give more than that to train on)"
+        )
+    if cfg.num_iterations == done:
+        raise RunFinished(
+            f"{run_dir} is finished: {done} of {done} iterations; nothing to train "
+            "(--num_iterations N with N larger trains on)"
+        )
+    return done
+
+
 def _holds_a_run(run_dir: Path) -> str | None:
     """What in ``run_dir`` a fresh run would clobber, or None."""
     for name in (METRICS_FILE, METRICS_ARCHIVE):
@@ -358,8 +506,24 @@ class _StopOnSignal:
     def __init__(self):
         self.signum: int | None = None
         self._previous: dict[int, Any] = {}
+        self._saving = False
+
+    @contextlib.contextmanager
+    def critical(self):
+        """A stretch (writing the checkpoint and policy) that a second signal
+        does not cut: it is told to wait, and a third one stops at once."""
+        self._saving = True
+        try:
+            yield
+        finally:
+            self._saving = False
 
     def _handle(self, signum, frame):
+        if self.signum is not None and self._saving and self._previous:
+            self._saving = False  # the next one is not held back
+            print(f"\n{signal.Signals(signum).name}: still writing the checkpoint; it stops "
+                  "right after (once more to stop at once, losing it)", flush=True)  # fmt: skip
+            return
         if self.signum is not None:
             self._restore()
             signal.raise_signal(signum)
@@ -530,8 +694,8 @@ def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from) -
             f"{run_dir} already holds a run ({found}); pass --resume to continue it "
             "or choose another --run-dir"
         )
-    if resume:  # damaged metrics refuse the resume before config.json is rewritten
-        resume_metrics(run_dir)
+    if resume:  # refused (damaged metrics, no checkpoint) before config.json is rewritten
+        check_resume(run_dir, cfg)
     trainer = make_train(env, cfg)
     if init_from is not None:  # before anything is written: a refusal leaves nothing
         init_from.check(env, cfg, trainer)
@@ -541,6 +705,7 @@ def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from) -
         (run_dir / INIT_FILE).unlink(missing_ok=True)
         if init_from is not None:
             init_from.record(run_dir)
+            print(f"fine-tuning: {init_from.describe()}", flush=True)
     if resume:  # before the manager lists the steps: a damaged one is moved aside
         for bad, why in checkpoint.set_aside_damaged(run_dir / CHECKPOINT_DIR):
             print(f"warning: checkpoint {bad.name} is damaged ({why}), moved to {bad}; "
@@ -555,6 +720,11 @@ def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from) -
         start = int(state.iteration)
         if resume:
             truncate_metrics(run_dir, start)
+            print(f"resuming {run_dir} from checkpoint {start} (of {cfg.num_iterations} "
+                  "iterations)", flush=True)  # fmt: skip
+        if progress:
+            print(f"compiling the training iteration ({env.backend} physics; about 10-90 s "
+                  "on a CPU)...", flush=True)  # fmt: skip
         t0 = time.perf_counter()
         compiled = trainer.iteration.lower(state).compile()
         compile_s = time.perf_counter() - t0
@@ -607,23 +777,52 @@ def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from) -
                         f"non-finite loss at iteration {done_it}; the latest good checkpoint "
                         f"is {mgr.latest_step()} in {run_dir / CHECKPOINT_DIR}"
                     )
-                writer.write(done_it, host)
+                _write(run_dir, mgr, METRICS_FILE, writer.write, done_it, host)
                 last = host
                 bar.set_postfix(progress_fields(host), refresh=False)
             if done_it % cfg.checkpoint_every == 0 or last_one:
-                checkpoint.save(mgr, env, state)
-                export_policy(run_dir, state)  # a run cut short still leaves a policy
+                # The small policy first: on a full disk it may fit where the
+                # checkpoint does not.  A signal now waits for both.
+                with stop.critical():
+                    _write(run_dir, mgr, "policy.npz", export_policy, run_dir, state)
+                    _write(run_dir, mgr, f"checkpoint {done_it}", checkpoint.save, mgr, env, state)
             bar.update(1)
             if stopping:
                 break
             if out_of_time:
                 bar.write(f"time limit of {time_limit_s:.0f} s reached after {done_it} iterations")
                 break
+    except KeyboardInterrupt:  # a second Ctrl-C outside a save: stop now, say what is kept
+        bar.close()
+        raise TrainingInterrupted(
+            signal.SIGINT, run_dir, mgr.latest_step(), last, abandoned=True
+        ) from None
     finally:
         bar.close()
-        writer.close()
-        mgr.close()
+        for closing in (writer.close, mgr.close):
+            try:
+                closing()
+            except OSError:
+                pass  # the write that failed has been reported; closing adds nothing
     return last
+
+
+def _write(run_dir: Path, mgr, what: str, fn, *args) -> Any:
+    """``fn(*args)``; a failed write (a full disk, a read-only folder) becomes one
+    :class:`RunStorageError` saying what is kept."""
+    try:
+        return fn(*args)
+    except OSError as e:
+        kept = mgr.latest_step()
+        raise RunStorageError(
+            f"could not write {what} in {run_dir}: {e.strerror or e}; training stopped. Kept: "
+            + (
+                f"checkpoint {kept} (resume from it once there is room)"
+                if kept is not None
+                else "no checkpoint"
+            )
+            + (f", {POLICY_FILE}" if (Path(run_dir) / POLICY_FILE).exists() else "")
+        ) from None
 
 
 def export_policy(run_dir: Path, state: TrainState) -> Path:
@@ -649,9 +848,35 @@ def load_policy(run_dir: Path, template_params: dict) -> tuple[dict, Any]:
     path = path if path.is_file() else path / POLICY_FILE
     if not path.exists():
         raise FileNotFoundError(f"{path} is missing: train the run to its end first")
-    with np.load(path) as f:
-        arrays = {k: f[k] for k in f.files}
-    return _fit_policy(arrays, template_params, path)
+    return _fit_policy(read_policy_arrays(path), template_params, path)
+
+
+def read_policy_arrays(path: Path, data: bytes | None = None, what: str = "") -> dict:
+    """The arrays of a policy file, or a ValueError naming the file and what is
+    wrong with it (empty, truncated, not an ``.npz``, pickled objects, not this
+    project's).  ``data``: its bytes, where already read (and hashed)."""
+    path = Path(path)
+    data = path.read_bytes() if data is None else data
+    if not data:
+        raise ValueError(f"{what}{path}: not a readable policy file (it is empty)")
+    try:
+        loaded = np.load(io.BytesIO(data), allow_pickle=False)
+        if not isinstance(loaded, np.lib.npyio.NpzFile):  # an .npy: one bare array
+            raise ValueError("one bare array, not an .npz of named ones")
+        with loaded as f:
+            arrays = {k: np.asarray(f[k]) for k in f.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+        why = str(e).splitlines()[0] if str(e) else type(e).__name__
+        if "pickled" in why:  # numpy's guess for bytes it cannot place
+            why = "neither an .npz nor an .npy file: damaged, or something else"
+        raise ValueError(f"{what}{path}: not a readable policy file ({why})") from None
+    missing = [k for k in _STATS_KEYS if k not in arrays]
+    if missing or not any(k.startswith("policy/") for k in arrays):
+        raise ValueError(
+            f"{what}{path}: not a policy file of this project (no "
+            f"{', '.join(missing) or 'policy/ arrays'})"
+        )
+    return arrays
 
 
 def _fit_policy(arrays: dict, template_params: dict, path: Path) -> tuple[dict, Any]:

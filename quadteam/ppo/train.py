@@ -292,6 +292,8 @@ class Trainer(NamedTuple):
     shard: Callable[[TrainState], TrainState]
     """Places a state: environments split over devices, the rest replicated."""
     nets: TeamNetworks
+    init_opt: Callable[[dict], Any]
+    """The optimizer's fresh state for a parameter tree."""
 
 
 def make_train(env: Any, cfg: TrainConfig) -> Trainer:
@@ -471,7 +473,7 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         )
         return new_state, metrics
 
-    return Trainer(init, jax.jit(iteration, donate_argnums=0), shard, nets)
+    return Trainer(init, jax.jit(iteration, donate_argnums=0), shard, nets, optimizer.init)
 
 
 def _spread_episodes(env: Any, env_state: Any, key: jax.Array) -> Any:

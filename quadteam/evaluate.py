@@ -419,6 +419,13 @@ def _rollout(env: TeamEnv, policy, ec: EvalConfig) -> dict[str, np.ndarray]:
 _NO_GL: str | None = None
 
 
+def video_file(stem: Path, suffix: str) -> Path:
+    """``stem`` + ``suffix``: ``with_suffix`` would cut a stem's own dots
+    (``..._j0.05_n1_s0`` -> ``..._j0.gif``), and videos of other seeds, counts
+    and speeds would overwrite each other."""
+    return Path(stem).with_name(Path(stem).name + suffix)
+
+
 def render_video(env: TeamEnv, qpos: np.ndarray, stem: Path, fps: int = 50) -> str | None:
     """Renders ``qpos [T, nq]`` from the chase camera; returns the file or None.
 
@@ -454,12 +461,12 @@ def render_video(env: TeamEnv, qpos: np.ndarray, stem: Path, fps: int = 50) -> s
     try:
         import imageio.v2 as imageio
 
-        path = stem.with_name(stem.name + ".mp4")
+        path = video_file(stem, ".mp4")
         imageio.mimwrite(path, frames, fps=fps)
     except Exception:  # noqa: BLE001 - no imageio or no ffmpeg: fall back to GIF
         from PIL import Image
 
-        path = stem.with_name(stem.name + ".gif")
+        path = video_file(stem, ".gif")
         images = [Image.fromarray(f) for f in frames]
         images[0].save(path, save_all=True, append_images=images[1:], duration=1000 // fps, loop=0)
     return str(path)

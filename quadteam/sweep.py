@@ -17,7 +17,7 @@ import itertools
 import json
 from pathlib import Path
 
-from quadteam.evaluate import EvalConfig, evaluate, speed_text
+from quadteam.evaluate import EvalConfig, evaluate, speed_text, writable_dir
 from quadteam.fileio import atomic_write_text
 
 COLUMNS = (
@@ -87,9 +87,15 @@ def row(summary: dict) -> dict:
     }
 
 
-def sweep(run_dir: Path, sc: SweepConfig, progress=print) -> list[dict]:
-    """Evaluates every cell of the grid; writes and returns the table's rows."""
+def sweep(run_dir: Path, sc: SweepConfig, progress=print, out: Path | None = None) -> list[dict]:
+    """Evaluates every cell of the grid; writes and returns the table's rows.
+
+    Under ``out`` (default ``run_dir``), laid out as a run's: the table in
+    ``out/sweep/``, each cell's evaluation in ``out/eval/``.
+    """
     run_dir = Path(run_dir)
+    out = Path(out) if out is not None else run_dir
+    writable_dir(out / "sweep")
     cells = list(itertools.product(sc.masses, sc.speeds, sc.yaw_rates))
     rows = []
     for i, (mass, speed, yaw) in enumerate(cells, 1):
@@ -98,7 +104,7 @@ def sweep(run_dir: Path, sc: SweepConfig, progress=print) -> list[dict]:
             level=sc.level, episodes=sc.episodes, seed=sc.seed, backend=sc.backend,
             deterministic=sc.deterministic, joint_noise=sc.joint_noise,
         )  # fmt: skip
-        summary = evaluate(run_dir, ec, video=False)
+        summary = evaluate(run_dir, ec, video=False, out_dir=out / "eval")
         rows.append(row(summary))
         r = rows[-1]
         progress(
@@ -106,7 +112,7 @@ def sweep(run_dir: Path, sc: SweepConfig, progress=print) -> list[dict]:
             f"{r['yaw_rate']:g} rad/s: speed {speed_text(r['mean_forward_speed'])}, "
             f"falls {r['falls']}/{r['episodes']}"
         )
-    write_table(run_dir / "sweep" / sc.name, rows)
+    write_table(out / "sweep" / sc.name, rows)
     return rows
 
 

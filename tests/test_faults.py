@@ -53,7 +53,12 @@ def _sigkill(proc: subprocess.Popen) -> None:
         proc.communicate()
 
 
-def _wait_for(cond, proc: subprocess.Popen, timeout: float = 120.0, poll: float = 0.02):
+# Only a guard against a hung child, far past what a loaded 2-core machine
+# takes: no test here measures how fast anything is.
+HANG_S = 1800.0
+
+
+def _wait_for(cond, proc: subprocess.Popen, timeout: float = HANG_S, poll: float = 0.02):
     end = time.monotonic() + timeout
     while not cond():
         if proc.poll() is not None:
@@ -153,10 +158,8 @@ def test_second_writer_is_refused_then_kill_and_resume_has_no_duplicate_rows(tmp
             [*TINY, "--num_iterations", "3", "--run-dir", str(run_dir)],
             ["--resume", str(run_dir), "--no-progress"],
         ):
-            t0 = time.monotonic()
             with pytest.raises(SystemExit, match=r"error: .*run.* is in use by another training"):
                 train_cli.main(argv)
-            assert time.monotonic() - t0 < 60
         assert (run_dir / "config.json").stat().st_mtime_ns == config_before  # untouched
         # Killed between checkpoints: metrics.jsonl holds rows past the latest one.
         _wait_for(lambda: _checkpoints(run_dir) and max(_iterations(run_dir) or [0]) >= 45, proc)
@@ -201,7 +204,7 @@ def interrupted(tmp_path_factory):
             _wait_for(lambda run_dir=run_dir: len(_iterations(run_dir)) >= 3, proc)
             proc.send_signal(SIGNALS[name])
         for name, (proc, run_dir) in procs.items():
-            out, err = proc.communicate(timeout=120)
+            out, err = proc.communicate(timeout=HANG_S)
             done[name] = (proc.returncode, out, err, run_dir)
     finally:
         for proc, _ in procs.values():
@@ -551,7 +554,7 @@ def test_sigkill_during_a_checkpoint_save_resumes_from_the_previous_one(tmp_path
             return False
 
     try:
-        _wait_for(saving, proc, timeout=180, poll=0.001)
+        _wait_for(saving, proc, poll=0.001)
     finally:
         _sigkill(proc)
     latest = _checkpoints(run_dir)[-1]

@@ -9,6 +9,11 @@ per cell, as the paper's Figs. 4-7 draw it).
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # Ctrl-C while JAX loads: one line, not a traceback
+    from train import exit_quietly_while_starting
+
+    exit_quietly_while_starting()
+
 import argparse
 import sys
 from pathlib import Path
@@ -27,6 +32,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--scenario", default=None)
     p.add_argument("--level", type=int, default=None, help="terrain level (zScale / 0.05)")
     p.add_argument("--name", default="sweep", help="file stem under RUN_DIR/sweep/")
+    p.add_argument(
+        "--out", type=Path, default=None, metavar="DIR",
+        help="write the table (DIR/sweep/) and evaluations (DIR/eval/) here, not in RUN_DIR",
+    )  # fmt: skip
     add_rollout_args(p)
     args = p.parse_args(argv)
     try:
@@ -38,11 +47,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
             backend=args.backend, name=args.name, deterministic=not args.stochastic,
             joint_noise=args.joint_noise,
         )  # fmt: skip
-        rows = sweep(args.run_dir, sc)
+        rows = sweep(args.run_dir, sc, out=args.out)
     except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
-    figure = results.plot_sweep(args.run_dir, args.name)
-    print(f"wrote {args.run_dir / 'sweep' / args.name}.csv, .json and {figure}")
+    root = args.out or args.run_dir
+    figure = results.plot_sweep(root, args.name)
+    print(f"wrote {root / 'sweep' / args.name}.csv, .json and {figure}")
     return rows
 
 

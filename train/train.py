@@ -19,6 +19,7 @@ if __name__ == "__main__":  # Ctrl-C while JAX loads: one line, not a traceback
 
 import argparse
 import dataclasses
+import os
 import re
 import sys
 import time
@@ -250,6 +251,18 @@ RUN_ERRORS = (
 )  # fmt: skip
 
 
+def _exit_now_if_main(message: str) -> None:
+    """As a command: print ``message`` and exit 1 at once.  After a failed
+    checkpoint write orbax's writer threads still hold callbacks that, run at
+    the interpreter's normal shutdown, print dozens of tracebacks about a
+    closed event loop; every file of the run is already closed by now."""
+    if __name__ != "__main__":
+        return
+    print(message, file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    os._exit(1)
+
+
 def _final_eval_episodes(value) -> int:
     """The end-of-run evaluation's episodes (0: none), or ValueError naming it."""
     if value is None:
@@ -278,13 +291,17 @@ def _final_eval(run_dir: Path, episodes: int) -> None:
 
 
 def _run(
-    env, cfg, run_dir: Path, resume: bool, args, time_limit=None, init=None, final_eval=0
-) -> dict:
+    env, cfg, run_dir: Path, resume: bool, args, time_limit=None, init=None, final_eval=0,
+    notes=(),
+) -> dict:  # fmt: skip
     try:
         last = runner.train(
             env, cfg, run_dir, resume=resume, progress=not args.no_progress,
-            time_limit_s=time_limit, init_from=init,
+            time_limit_s=time_limit, init_from=init, notes=notes,
         )  # fmt: skip
+    except runner.RunStorageError as e:
+        _exit_now_if_main(f"error: {e}")
+        raise SystemExit(f"error: {e}") from None
     except RUN_ERRORS as e:
         raise SystemExit(f"error: {e}") from None
     except runner.RunFinished as e:
@@ -316,8 +333,8 @@ def main(argv: list[str] | None = None) -> dict:
                 return {}
             except (runner.NothingToResume, runner.MetricsUnreadable) as e:
                 raise SystemExit(f"error: {e}") from None
-            for k, v in changed.items():  # config.json records them (runner.save_config)
-                print(f"resume: {k} changes to {v!r}", flush=True)
+            # Said once config.json records them (runner.save_config).
+            notes = tuple(f"resume: {k} changes to {v!r}" for k, v in changed.items())
             if args.backend is not None:  # the physics may change on resume (sim-to-sim)
                 scenario_cfg = dataclasses.replace(
                     scenario_cfg, backend=physics.resolve_backend(args.backend)
@@ -325,7 +342,7 @@ def main(argv: list[str] | None = None) -> dict:
             env = quadteam.make_env(scenario_cfg)
             final_eval = _final_eval_episodes(args.final_eval)
             return _run(env, train_cfg, args.resume, True, args, _time_limit(args.time_limit),
-                        final_eval=final_eval)  # fmt: skip
+                        final_eval=final_eval, notes=notes)  # fmt: skip
 
         file_cfg = _read_config(args.config or "cpu")
         scenario = args.scenario or file_cfg.get("scenario", "straight")

@@ -20,9 +20,13 @@ digest, or older than them) is trusted as orbax's own.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import os
 import shutil
+import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -65,11 +69,42 @@ def _is_typed_key(key) -> bool:
 
 def save(mgr: ocp.CheckpointManager, env: Any, state: TrainState) -> int:
     step = int(state.iteration)
-    mgr.save(step, args=ocp.args.StandardSave(_to_tree(env, state)), force=True)
-    mgr.wait_until_finished()
+    with _stderr_held():
+        mgr.save(step, args=ocp.args.StandardSave(_to_tree(env, state)), force=True)
+        mgr.wait_until_finished()
     step_dir = Path(mgr.directory) / str(step)
     atomic_write_text(step_dir / DIGEST_FILE, json.dumps(digests(step_dir), indent=0) + "\n")
     return step
+
+
+@contextlib.contextmanager
+def _stderr_held():
+    """What the save writes to stderr (file descriptor 2, so C++ and its threads
+    too) is held back and passed on once the save succeeds.  When it fails,
+    orbax's writer threads print the one failure dozens of times, each with a
+    traceback (a full disk: about 80); the caller reports it in one line instead."""
+    sys.stderr.flush()
+    try:
+        held = tempfile.TemporaryFile()
+        saved = os.dup(2)
+    except OSError:  # no room even for that: save without holding anything back
+        yield
+        return
+    os.dup2(held.fileno(), 2)
+    ok = False
+    try:
+        yield
+        ok = True
+    finally:
+        sys.stderr.flush()
+        os.dup2(saved, 2)
+        os.close(saved)
+        if ok:
+            held.seek(0)
+            text = held.read()
+            if text:
+                os.write(2, text)
+        held.close()
 
 
 def digests(step_dir: Path) -> dict[str, str]:

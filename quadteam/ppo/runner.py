@@ -20,8 +20,8 @@ at the end of its iteration with a checkpoint (:class:`TrainingInterrupted`).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
+import errno
 import fcntl
 import gzip
 import hashlib
@@ -29,6 +29,7 @@ import io
 import json
 import math
 import os
+import re
 import signal
 import sys
 import threading
@@ -312,9 +313,9 @@ class TrainingInterrupted(RuntimeError):
             message = (f"{name}: stopped after iteration {step}, checkpoint {step} in "
                        f"{run_dir / CHECKPOINT_DIR}; {resume}")  # fmt: skip
         elif step is None:
-            message = f"{name} again: stopped before the first checkpoint; nothing to resume"
+            message = f"{name} thrice: stopped before the first checkpoint; nothing to resume"
         else:
-            message = (f"{name} again: stopped mid-iteration; the latest checkpoint is {step} "
+            message = (f"{name} thrice: stopped at once; the latest checkpoint is {step} "
                        f"in {run_dir / CHECKPOINT_DIR}; {resume}")  # fmt: skip
         super().__init__(message)
 
@@ -497,8 +498,11 @@ def _holds_a_run(run_dir: Path) -> str | None:
 class _StopOnSignal:
     """SIGINT and SIGTERM ask the loop to stop at the end of its iteration.
 
-    A second signal restores the previous handlers and re-delivers itself, so
-    a stuck run can still be killed; the handlers are restored on exit.
+    The stop writes a checkpoint; a second signal while it winds down is told
+    so and waits for it (a Ctrl-C pressed twice in impatience lost the run's
+    last checkpoint before); a third restores the previous handlers and
+    re-delivers itself, so a stuck run can still be killed.  The handlers are
+    restored on exit.
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -506,33 +510,21 @@ class _StopOnSignal:
     def __init__(self):
         self.signum: int | None = None
         self._previous: dict[int, Any] = {}
-        self._saving = False
-
-    @contextlib.contextmanager
-    def critical(self):
-        """A stretch (writing the checkpoint and policy) that a second signal
-        does not cut: it is told to wait, and a third one stops at once."""
-        self._saving = True
-        try:
-            yield
-        finally:
-            self._saving = False
+        self._count = 0
 
     def _handle(self, signum, frame):
-        if self.signum is not None and self._saving and self._previous:
-            self._saving = False  # the next one is not held back
-            print(f"\n{signal.Signals(signum).name}: still writing the checkpoint; it stops "
-                  "right after (once more to stop at once, losing it)", flush=True)  # fmt: skip
+        self._count += 1
+        name = signal.Signals(signum).name
+        if self._count == 2:
+            print(f"\n{name}: already stopping; the checkpoint is written at the end of this "
+                  "iteration (once more to stop at once, without it)", flush=True)  # fmt: skip
             return
-        if self.signum is not None:
+        if self._count > 2:
             self._restore()
             signal.raise_signal(signum)
             return
         self.signum = signum
-        print(
-            f"\n{signal.Signals(signum).name}: stopping after this iteration (with a checkpoint)",
-            flush=True,
-        )
+        print(f"\n{name}: stopping after this iteration (with a checkpoint)", flush=True)
 
     def _restore(self):
         for s, h in self._previous.items():
@@ -660,6 +652,7 @@ def train(
     progress: bool = True,
     time_limit_s: float | None = None,
     init_from: WarmStart | None = None,
+    notes: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """Trains to ``cfg.num_iterations``; returns the last logged metrics.
 
@@ -672,7 +665,8 @@ def train(
     :class:`TrainingInterrupted`.  The directory is claimed (:func:`claim`)
     before anything is compiled or written.  ``init_from`` starts a new run
     from another run's policy (:class:`WarmStart`); a resumed run has it in
-    its checkpoints.
+    its checkpoints.  ``notes`` are printed once config.json is written (what a
+    resume changes: said only once it is so).
     """
     if resume and init_from is not None:
         raise ValueError("init_from starts a new run; a resumed run continues its checkpoint")
@@ -680,7 +674,16 @@ def train(
     lock = claim(run_dir)
     try:
         with _StopOnSignal() as stop:
-            last = _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from)
+            last = _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from, notes)
+    except OSError as e:
+        if isinstance(e, RunStorageError) or e.errno not in _STORAGE_ERRNOS:
+            raise
+        # A write before the loop (config.json, the metrics file): atomic, so the
+        # old file is whole; nothing was trained.
+        raise RunStorageError(
+            f"could not write in {run_dir}: {e.strerror}"
+            f"{f' ({Path(e.filename).name})' if e.filename else ''}; nothing was trained"
+        ) from None
     finally:
         lock.close()  # releases the flock
     if stop.signum is not None:
@@ -688,7 +691,9 @@ def train(
     return last
 
 
-def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from) -> dict[str, Any]:
+def _train(
+    env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from, notes=()
+) -> dict[str, Any]:
     if not resume and (found := _holds_a_run(run_dir)):
         raise FileExistsError(
             f"{run_dir} already holds a run ({found}); pass --resume to continue it "
@@ -701,6 +706,8 @@ def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from) -
         init_from.check(env, cfg, trainer)
     # On resume too: config.json records what the run continues with.
     save_config(run_dir, env.config, cfg)
+    for note in notes:
+        print(note, flush=True)
     if not resume:  # a fresh run's own record only (not one left by a refused start)
         (run_dir / INIT_FILE).unlink(missing_ok=True)
         if init_from is not None:
@@ -782,17 +789,16 @@ def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from) -
                 bar.set_postfix(progress_fields(host), refresh=False)
             if done_it % cfg.checkpoint_every == 0 or last_one:
                 # The small policy first: on a full disk it may fit where the
-                # checkpoint does not.  A signal now waits for both.
-                with stop.critical():
-                    _write(run_dir, mgr, "policy.npz", export_policy, run_dir, state)
-                    _write(run_dir, mgr, f"checkpoint {done_it}", checkpoint.save, mgr, env, state)
+                # checkpoint does not.
+                _write(run_dir, mgr, POLICY_FILE, export_policy, run_dir, state)
+                _write(run_dir, mgr, f"checkpoint {done_it}", checkpoint.save, mgr, env, state)
             bar.update(1)
             if stopping:
                 break
             if out_of_time:
                 bar.write(f"time limit of {time_limit_s:.0f} s reached after {done_it} iterations")
                 break
-    except KeyboardInterrupt:  # a second Ctrl-C outside a save: stop now, say what is kept
+    except KeyboardInterrupt:  # a third Ctrl-C: stop now, say what is kept
         bar.close()
         raise TrainingInterrupted(
             signal.SIGINT, run_dir, mgr.latest_step(), last, abandoned=True
@@ -807,15 +813,49 @@ def _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from) -
     return last
 
 
+# The errors of a full, read-only or failing disk (not a missing or existing file).
+_STORAGE_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errno.EDQUOT, errno.EIO}
+
+
+def _quiet_after_failure() -> None:
+    """Once a failed write has become one line: orbax's writer threads still log
+    the same failure, each with its traceback, from threads and coroutines
+    that wind down (dozens on a full disk); those echoes are dropped."""
+    import logging
+
+    logging.getLogger("absl").setLevel(logging.CRITICAL)
+    sys.unraisablehook = lambda unraisable: None
+    threading.excepthook = lambda args: None
+
+
+def _storage_failure(e: Exception) -> str | None:
+    """What a failed write says in a few words (``No space left on device``), or
+    None for an error that is no storage failure.  Orbax's tensorstore reports
+    a full disk as a ValueError (``RESOURCE_EXHAUSTED ... [os_error_code='28']``)."""
+    if isinstance(e, OSError):
+        return e.strerror or str(e)
+    text = str(e)
+    code = re.search(r"os_error_code='(\d+)'", text)
+    if code:
+        return os.strerror(int(code.group(1)))
+    if text.startswith(("RESOURCE_EXHAUSTED", "PERMISSION_DENIED")):
+        return text.split(":")[0]
+    return None
+
+
 def _write(run_dir: Path, mgr, what: str, fn, *args) -> Any:
     """``fn(*args)``; a failed write (a full disk, a read-only folder) becomes one
     :class:`RunStorageError` saying what is kept."""
     try:
         return fn(*args)
-    except OSError as e:
+    except (OSError, ValueError) as e:
+        why = _storage_failure(e)
+        if why is None:
+            raise
+        _quiet_after_failure()
         kept = mgr.latest_step()
         raise RunStorageError(
-            f"could not write {what} in {run_dir}: {e.strerror or e}; training stopped. Kept: "
+            f"could not write {what} in {run_dir}: {why}; training stopped. Kept: "
             + (
                 f"checkpoint {kept} (resume from it once there is room)"
                 if kept is not None

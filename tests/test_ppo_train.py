@@ -296,7 +296,8 @@ def test_noise_schedule_holds_the_acting_std_under_its_ceiling():
         assert float(metrics["policy/std_ceiling"]) == pytest.approx(ceiling, rel=1e-6)
     # Under the ceiling the std is still learned (it may sit a little below).
     assert 0.04 < seen[-1] <= 0.05 * (1 + 1e-5)
-    assert seen[0] > 0.4 and all(b <= a * (1 + 1e-3) for a, b in zip(seen[1:-1], seen[2:], strict=True))
+    pairs = zip(seen[1:-1], seen[2:], strict=True)
+    assert seen[0] > 0.4 and all(b <= a * (1 + 1e-3) for a, b in pairs)
     final_std = np.exp(np.asarray(state.params["policy"]["log_std"]))
     assert final_std.max() <= 0.05 * (1 + 1e-5)
     free = make_train(PointTeam(), dataclasses.replace(cfg, std_anneal_to=0.0))

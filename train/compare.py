@@ -19,7 +19,7 @@ from quadteam.evaluate import EvalConfig
 from train.evaluate import add_rollout_args
 
 
-def main(argv: list[str] | None = None) -> tuple[list[dict], dict]:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run_dirs", type=Path, nargs="+")
     p.add_argument("--out", type=Path, required=True, help="file stem of the table and figure")
@@ -27,7 +27,11 @@ def main(argv: list[str] | None = None) -> tuple[list[dict], dict]:
     p.add_argument("--speed", type=float, default=0.75, help="commanded forward speed (m/s)")
     p.add_argument("--scenario", default=None)
     add_rollout_args(p)
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> tuple[list[dict], dict]:
+    args = build_parser().parse_args(argv)
     if args.out.suffix:
         raise SystemExit(f"error: --out {args.out} is a file stem (no suffix): OUT.csv, OUT.png")
     try:

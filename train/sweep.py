@@ -23,7 +23,7 @@ from quadteam.sweep import SweepConfig, sweep
 from train.evaluate import add_rollout_args
 
 
-def main(argv: list[str] | None = None) -> list[dict]:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run_dir", type=Path)
     p.add_argument("--masses", type=float, nargs="+", default=[8.0])
@@ -37,7 +37,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
         help="write the table (DIR/sweep/) and evaluations (DIR/eval/) here, not in RUN_DIR",
     )  # fmt: skip
     add_rollout_args(p)
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    args = build_parser().parse_args(argv)
     try:
         sc = SweepConfig(
             masses=tuple(args.masses),

@@ -36,8 +36,12 @@ def test_readme_commands_parse():
     from train import compare, evaluate, sweep
     from train import train as train_cli
 
-    parsers = {"train.train": train_cli.build_parser, "train.evaluate": evaluate.build_parser,
-               "train.sweep": sweep.build_parser, "train.compare": compare.build_parser}  # fmt: skip
+    parsers = {
+        "train.train": train_cli.build_parser,
+        "train.evaluate": evaluate.build_parser,
+        "train.sweep": sweep.build_parser,
+        "train.compare": compare.build_parser,
+    }
     targets = set(re.findall(r"^([a-z]+):", (ROOT / "Makefile").read_text(), flags=re.M))
     seen = set()
     for line in _commands():

@@ -57,6 +57,9 @@ class EvalConfig:
     backend: str = "auto"
     """Physics to evaluate under, whichever trained the policy (sim-to-sim):
     ``mjx``, ``mujoco`` or ``auto`` (see :mod:`quadteam.physics`)."""
+    terrain_seed: int | None = None
+    """Seed of the terrain stack (``TerrainConfig.seed``); default the run's.
+    Another seed draws terrains the policy never saw, at the same zScale."""
     joint_noise: float = 0.05
     """Half-width (rad) of the uniform draw added to every joint angle at each
     episode's start (``ScenarioConfig.reset_joint_noise``), so that the
@@ -64,6 +67,8 @@ class EvalConfig:
     ground."""
 
     def __post_init__(self):
+        if self.terrain_seed is not None and self.terrain_seed < 0:
+            raise ValueError(f"terrain_seed={self.terrain_seed} must be >= 0")
         if not 0 <= self.joint_noise <= 0.5:
             raise ValueError(f"joint_noise={self.joint_noise} must lie in [0, 0.5] rad")
         if self.episodes < 1:
@@ -103,6 +108,8 @@ def eval_env(run_dir: Path, ec: EvalConfig) -> TeamEnv:
     overrides["terrain.curriculum"] = "fixed"
     overrides["backend"] = physics.resolve_backend(ec.backend)
     overrides["reset_joint_noise"] = ec.joint_noise
+    if ec.terrain_seed is not None:
+        overrides["terrain.seed"] = ec.terrain_seed
     return TeamEnv(override_scenario(base, **overrides))
 
 
@@ -156,6 +163,7 @@ def evaluate(
         },
         "zscale": env.config.terrain.initial_level * env.config.terrain.zscale_step,
         "level": env.config.terrain.initial_level,
+        "terrain_seed": env.config.terrain.seed,
         "joint_noise": ec.joint_noise,
         "episodes": ec.episodes,
         "falls": int(np.sum(~survived)),
@@ -231,6 +239,9 @@ def outside_training(summary: dict, trained) -> list[str]:
     top = trained.terrain.num_levels - 1
     if summary["scenario"] == trained.name and summary.get("level", 0) > top:
         notes.append(f"terrain level {summary['level']} is above the trained top level {top}")
+    if summary.get("zscale", 0) > 0 and summary.get("terrain_seed", 0) != trained.terrain.seed:
+        notes.append(f"terrain drawn from seed {summary['terrain_seed']}, trained on seed "
+                     f"{trained.terrain.seed}'s")  # fmt: skip
     if summary["scenario"] != trained.name:
         notes.append(f"scenario {summary['scenario']}, trained on {trained.name}")
     return notes
@@ -359,6 +370,7 @@ def _tag(s: dict) -> str:
         f"_w{c['yaw_rate']:g}_z{s['zscale']:g}_{s['backend']}"
         f"{'' if s['deterministic'] else '_stochastic'}"
         f"{'_j{:g}'.format(s['joint_noise']) if s.get('joint_noise') else ''}"
+        f"{'_t{}'.format(s['terrain_seed']) if s.get('terrain_seed') else ''}"
         f"_n{s['episodes']}_s{s['seed']}"
     )
 

@@ -50,6 +50,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=None, help="commanded forward speed (m/s)")
     p.add_argument("--yaw-rate", type=float, default=None, help="commanded yaw rate (rad/s)")
     p.add_argument("--level", type=int, default=None, help="terrain level (zScale / 0.05)")
+    p.add_argument(
+        "--terrain-seed", type=int, default=None, metavar="N",
+        help="draw the terrain stack from seed N (default: the run's own, the terrain it "
+        "trained on); another seed tests terrain the policy never saw",
+    )  # fmt: skip
     p.add_argument("--no-video", action="store_true")
     p.add_argument(
         "--out", type=Path, default=None, metavar="DIR",
@@ -69,6 +74,7 @@ def main(argv: list[str] | None = None) -> dict:
             scenario=args.scenario, payload_mass=args.payload_mass, forward_speed=args.speed,
             yaw_rate=args.yaw_rate, level=args.level, episodes=args.episodes, seed=args.seed,
             backend=args.backend, deterministic=not args.stochastic, joint_noise=args.joint_noise,
+            terrain_seed=args.terrain_seed,
         )  # fmt: skip
         print(f"evaluating {args.run_dir}: {ec.episodes} episodes "
               f"({'mean' if ec.deterministic else 'stochastic'} policy, "

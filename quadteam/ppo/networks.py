@@ -95,7 +95,7 @@ class NetworkConfig:
     legged_gym's ANYmal (0.25 scale x std 1).  At 1.0 the team's entropy kept
     rising and its per-step reward fell below standing still's for the first
     0.7 M env steps on ``straight``; at 0.5 (and no entropy bonus) it beat
-    standing still after 2.4 M steps (RESULTS.md, learning runs)."""
+    standing still after 2.4 M steps (docs/lab-log.md, "1. Learning: from falling to walking")."""
 
     def __post_init__(self):
         validate(self, {"hidden": (lambda h: len(h) > 0 and min(h) >= 1,

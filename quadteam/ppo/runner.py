@@ -107,7 +107,7 @@ class WarmStart:
     Adam's moments and step count come from it too, as rsl_rl's ``load``
     restores the whole actor-critic: a fresh critic steering a trained policy
     raised a terrain team's falls from 6 / 64 to 40-43 / 64 (docs/lab-log.md,
-    "What a restart costs").  The learning rate starts at the new run's
+    section 2h).  The learning rate starts at the new run's
     ``TrainConfig.learning_rate`` (the source's last rate is recorded).
     Without such a checkpoint (a bare file, a committed run) the critic and
     optimizer start fresh, and :meth:`describe` says so.  The RNG and the

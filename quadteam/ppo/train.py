@@ -115,7 +115,7 @@ class TrainConfig:
     A fine-tuning phase at a small std should start the adaptive rate low
     (1e-5, its floor: it climbs x1.5 a minibatch while the KL is small): from
     5e-4, with the std reset to 0.1, the first policy update of each of the
-    low-noise phases of RESULTS.md 2d-2e moved the policy by an approximate
+    low-noise phases of docs/lab-log.md 2d-2e moved the policy by an approximate
     KL of 0.23-15."""
     learning_rate_schedule: str = "fixed"
     """``fixed`` (Table I) or ``adaptive``: rsl_rl's (legged_gym's) KL rule,
@@ -131,7 +131,7 @@ class TrainConfig:
     """Weight of the entropy bonus (the paper gives none).  0: with brax's
     0.005 the policy's std only grew on ``straight`` (entropy 8.7 -> 9.5 in
     0.5 M env steps) while falls rose; without it the std falls once the
-    team learns to walk (RESULTS.md, learning runs)."""
+    team learns to walk (docs/lab-log.md, "1. Learning: from falling to walking")."""
     max_grad_norm: float = 1.0
     """Gradient clipping, per parameter tree."""
     reward_scaling: float = 1.0
@@ -154,7 +154,7 @@ class TrainConfig:
     """Adam step size of the value network during the warm-up; 0 (the
     default) keeps the shared rate of the moment.  A fine-tuning phase
     that starts the adaptive rate at its 1e-5 floor otherwise leaves the new
-    critic all but untouched by the warm-up (RESULTS.md, section 2h: the
+    critic all but untouched by the warm-up (docs/lab-log.md, section 2h: the
     explained variance stayed at 0.2 through 10 warm-up iterations).  After
     the warm-up the critic steps at the shared rate again."""
     std_anneal_to: float = 0.0
@@ -165,8 +165,8 @@ class TrainConfig:
     the ceiling the std is learned as before.  So one run ends acting with
     the low noise it is evaluated at (its mean policy is, within that noise,
     the policy that learned), where a separate low-noise phase restarted
-    from ``policy.npz`` with a fresh critic (docs/lab-log.md, "A last phase
-    at low noise" and "What a restart costs").  The ceiling moves a little
+    from ``policy.npz`` with a fresh critic (docs/lab-log.md, sections 2e
+    and 2h).  The ceiling moves a little
     each iteration, so no update sees a jump in the policy's noise."""
     std_anneal_start: float = 0.5
     """Fraction of ``num_iterations`` at which the std's ceiling starts to fall."""

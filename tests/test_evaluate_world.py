@@ -1,0 +1,59 @@
+"""Evaluations run in the run's own world, changed only where they say.
+
+No rollout: the environment an evaluation builds is compared with the run's
+recorded config.json.
+"""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from quadteam.evaluate import EvalConfig, eval_env, outside_training
+from quadteam.ppo import runner
+
+ROOT = Path(__file__).resolve().parent.parent
+TERRAIN_RUN = ROOT / "results" / "terrain-finetuned-long-resumed"
+
+
+@pytest.fixture
+def terrain_run(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copy(TERRAIN_RUN / "config.json", run / "config.json")
+    return run
+
+
+def test_the_world_comes_from_the_runs_config_not_the_scenario_file(terrain_run):
+    tree = json.loads((terrain_run / "config.json").read_text())
+    tree["scenario"]["termination"]["max_payload_tilt"] = 0.45  # not the scenario file's 0.6
+    tree["scenario"]["terrain"]["frequency"] = 0.3
+    (terrain_run / "config.json").write_text(json.dumps(tree))
+    env = eval_env(terrain_run, EvalConfig(payload_mass=20.0, forward_speed=0.5))
+    assert env.config.termination.max_payload_tilt == 0.45
+    assert env.config.terrain.frequency == 0.3
+    # ... and only what the evaluation names changes.
+    assert env.config.scene.payload_mass == 20.0
+    assert env.config.command.forward_speed == (0.5, 0.5)
+    assert env.config.terrain.curriculum == "fixed"
+
+
+def test_another_terrain_seed_draws_terrain_the_policy_never_saw(terrain_run):
+    own = eval_env(terrain_run, EvalConfig())
+    other = eval_env(terrain_run, EvalConfig(terrain_seed=7))
+    assert own.config.terrain.seed == 0 and other.config.terrain.seed == 7
+    top = own.config.terrain.num_levels - 1
+    a = np.asarray(own.heights_at(np.int32(top), np.int32(0)))
+    b = np.asarray(other.heights_at(np.int32(top), np.int32(0)))
+    assert a.shape == b.shape and np.abs(a - b).max() > 0.05  # other hills, same zScale
+    np.testing.assert_allclose(a.max() - a.min(), b.max() - b.min(), rtol=0.05)
+    trained, _ = runner.load_config(terrain_run)
+    summary = {"command": {"forward_speed": 0.75, "yaw_rate": 0.0}, "payload_mass": 8.0,
+               "scenario": "terrain", "level": top, "zscale": 0.5, "terrain_seed": 7}  # fmt: skip
+    assert outside_training(summary, trained) == [
+        "terrain drawn from seed 7, trained on seed 0's"
+    ]
+    with pytest.raises(ValueError, match="terrain_seed=-1"):
+        EvalConfig(terrain_seed=-1)

@@ -97,18 +97,29 @@ def sweep(run_dir: Path, sc: SweepConfig, progress=print, out: Path | None = Non
     out = Path(out) if out is not None else run_dir
     writable_dir(out / "sweep")
     cells = list(itertools.product(sc.masses, sc.speeds, sc.yaw_rates))
-    rows = []
-    for i, (mass, speed, yaw) in enumerate(cells, 1):
-        ec = EvalConfig(
-            scenario=sc.scenario, payload_mass=mass, forward_speed=speed, yaw_rate=yaw,
-            level=sc.level, episodes=sc.episodes, seed=sc.seed, backend=sc.backend,
-            deterministic=sc.deterministic, joint_noise=sc.joint_noise,
+    # Every cell checked before the first is evaluated: a bad one loses no work.
+    configs = [
+        EvalConfig(
+            scenario=sc.scenario,
+            payload_mass=mass,
+            forward_speed=speed,
+            yaw_rate=yaw,
+            level=sc.level,
+            episodes=sc.episodes,
+            seed=sc.seed,
+            backend=sc.backend,
+            deterministic=sc.deterministic,
+            joint_noise=sc.joint_noise,
         )  # fmt: skip
+        for mass, speed, yaw in cells
+    ]
+    rows = []
+    for i, ec in enumerate(configs, 1):
         summary = evaluate(run_dir, ec, video=False, out_dir=out / "eval")
         rows.append(row(summary))
         r = rows[-1]
         progress(
-            f"[{i}/{len(cells)}] {mass:g} kg, {r['forward_speed']:g} m/s, "
+            f"[{i}/{len(cells)}] {ec.payload_mass:g} kg, {r['forward_speed']:g} m/s, "
             f"{r['yaw_rate']:g} rad/s: speed {speed_text(r['mean_forward_speed'])}, "
             f"falls {r['falls']}/{r['episodes']}"
         )

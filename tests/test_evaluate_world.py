@@ -52,8 +52,6 @@ def test_another_terrain_seed_draws_terrain_the_policy_never_saw(terrain_run):
     trained, _ = runner.load_config(terrain_run)
     summary = {"command": {"forward_speed": 0.75, "yaw_rate": 0.0}, "payload_mass": 8.0,
                "scenario": "terrain", "level": top, "zscale": 0.5, "terrain_seed": 7}  # fmt: skip
-    assert outside_training(summary, trained) == [
-        "terrain drawn from seed 7, trained on seed 0's"
-    ]
+    assert outside_training(summary, trained) == ["terrain drawn from seed 7, trained on seed 0's"]
     with pytest.raises(ValueError, match="terrain_seed=-1"):
         EvalConfig(terrain_seed=-1)

@@ -320,8 +320,10 @@ def test_the_progress_line_says_fell_and_speed_and_no_return_before_an_episode_e
            "payload/forward_speed": 0.41, "event/fall": 0.0, "event/truncation": 0.0}  # fmt: skip
     assert runner.progress_fields(row) == {"steps/s": "2000", "fell": "-", "v": "0.41",
                                            "return": "-"}  # fmt: skip
-    row.update({"episode/count": 8.0, "event/fall": 2.0, "event/truncation": 6.0,
-                "episode/return": 61.5, "curriculum/level_mean": 1.5})  # fmt: skip
+    # Two episodes fell, and dropped the payload on the same step: 2 of 8 ended early.
+    row.update({"episode/count": 8.0, "event/fall": 2.0, "event/payload_drop": 2.0,
+                "event/truncation": 6.0, "episode/return": 61.5,
+                "curriculum/level_mean": 1.5})  # fmt: skip
     fields = runner.progress_fields(row)
     assert fields["fell"] == "0.25" and fields["return"] == "61.50" and fields["level"] == "1.5"
 

@@ -308,7 +308,7 @@ def test_noise_schedule_holds_the_acting_std_under_its_ceiling():
 
 @pytest.mark.parametrize(
     "fields", [{"std_anneal_to": -0.1}, {"std_anneal_start": 1.5},
-               {"std_anneal_start": 0.8, "std_anneal_end": 0.5}],
+               {"std_anneal_start": 0.8, "std_anneal_end": 0.5}, {"std_anneal_to": 0.9}],
 )  # fmt: skip
 def test_bad_noise_schedule_names_the_field(fields):
     with pytest.raises(ValueError, match="std_anneal"):

@@ -31,12 +31,16 @@ ARGS = [
 ]  # fmt: skip
 
 
-@pytest.fixture(scope="module", params=["mujoco", "mjx"])
-def runs(tmp_path_factory, request):
-    """A whole run and a cut-and-resumed one, under each physics backend."""
-    root = tmp_path_factory.mktemp(f"runs-{request.param}")
+_PAIRS: dict[str, tuple[Path, Path]] = {}
+
+
+def _pair(tmp_path_factory, backend: str) -> tuple[Path, Path]:
+    """A whole run and a cut-and-resumed one under ``backend``, trained once a session."""
+    if backend in _PAIRS:
+        return _PAIRS[backend]
+    root = tmp_path_factory.mktemp(f"runs-{backend}")
     whole, cut = root / "whole", root / "cut"
-    args = [*ARGS, "--backend", request.param]
+    args = [*ARGS, "--backend", backend]
     train_cli.main([*args, "--num_iterations", "4", "--run-dir", str(whole)])
     # Stopped by its time limit after the first iteration (checkpointed there).
     train_cli.main([*args, "--num_iterations", "4", "--time-limit", "0", "--run-dir", str(cut)])
@@ -44,7 +48,23 @@ def runs(tmp_path_factory, request):
     # A save killed midway leaves a temporary directory; resume must skip it.
     (cut / "checkpoints" / "3.orbax-checkpoint-tmp").mkdir()
     train_cli.main(["--resume", str(cut), "--num_iterations", "4", "--no-progress"])
+    _PAIRS[backend] = whole, cut
     return whole, cut
+
+
+@pytest.fixture(scope="module", params=["mujoco", "mjx"])
+def runs(tmp_path_factory, request):
+    """A whole run and a cut-and-resumed one, under each physics backend: for
+    what differs between the backends (the run directory, exact resume, the
+    evaluation under the other one)."""
+    return _pair(tmp_path_factory, request.param)
+
+
+@pytest.fixture(scope="module")
+def runs_c(tmp_path_factory):
+    """The MuJoCo C pair alone, for what is the same whichever physics trained
+    the run (fine-tuning, refusals, sweep, compare, notebook): once, not twice."""
+    return _pair(tmp_path_factory, "mujoco")
 
 
 def _checkpoint_tree(run_dir, step):
@@ -83,8 +103,8 @@ def test_resumed_run_equals_the_uninterrupted_one(runs):
     assert [json.loads(x)["iteration"] for x in lines] == [1, 2, 3, 4]
 
 
-def test_resume_without_a_checkpoint_is_a_clear_error(runs, tmp_path):
-    whole, _ = runs
+def test_resume_without_a_checkpoint_is_a_clear_error(runs_c, tmp_path):
+    whole, _ = runs_c
     empty = tmp_path / "empty"
     empty.mkdir()
     (empty / "config.json").write_text((whole / "config.json").read_text())
@@ -97,16 +117,16 @@ def test_resume_without_a_checkpoint_is_a_clear_error(runs, tmp_path):
         train_cli.main(["--resume", str(tmp_path / "nowhere")])
 
 
-def test_a_new_run_refuses_to_overwrite_an_old_one(runs):
-    whole, _ = runs
+def test_a_new_run_refuses_to_overwrite_an_old_one(runs_c):
+    whole, _ = runs_c
     with pytest.raises(SystemExit, match="already holds a run"):
         train_cli.main([*ARGS, "--num_iterations", "1", "--run-dir", str(whole)])
 
 
-def test_fine_tuning_starts_from_the_given_policy(runs, tmp_path):
+def test_fine_tuning_starts_from_the_given_policy(runs_c, tmp_path):
     """--init-from: the new run's policy starts as the old one's (on MuJoCo C,
     whichever physics trained it), recorded in init_from.json."""
-    whole, _ = runs
+    whole, _ = runs_c
     tuned = tmp_path / "tuned"
     args = [
         *ARGS,
@@ -164,8 +184,8 @@ def test_fine_tuning_starts_from_the_given_policy(runs, tmp_path):
         np.testing.assert_allclose(np.exp(f["policy/['log_std']"]), 0.3, rtol=1e-5)
 
 
-def test_fine_tuning_refusals_are_named(runs, tmp_path):
-    whole, _ = runs
+def test_fine_tuning_refusals_are_named(runs_c, tmp_path):
+    whole, _ = runs_c
     args = [*ARGS, "--backend", "mujoco", "--num_iterations", "1"]
     with pytest.raises(SystemExit, match="is missing"):
         train_cli.main([*args, "--init-from", str(tmp_path), "--run-dir", str(tmp_path / "a")])
@@ -241,8 +261,8 @@ def test_evaluation_writes_trajectory_and_summary(evaluated):
 
 
 @pytest.fixture(scope="module")
-def swept(evaluated):
-    whole, _ = evaluated
+def swept(runs_c):
+    whole, _ = runs_c
     rows = sweep_cli.main(
         [str(whole), "--masses", "5", "30", "--episodes", "2", "--level", "1", "--name", "fig4"]
     )
@@ -263,8 +283,8 @@ def test_sweep_writes_one_table_and_a_figure(swept):
         sweep_cli.main([str(whole), "--masses", "-1"])
 
 
-def test_compare_tabulates_runs_with_their_layout_seed_and_budget(runs, tmp_path):
-    whole, cut = runs
+def test_compare_tabulates_runs_with_their_layout_seed_and_budget(runs_c, tmp_path):
+    whole, cut = runs_c
     out = tmp_path / "fig8"
     rows, summary = compare_cli.main(
         [str(whole), str(cut), "--episodes", "2", "--backend", "mujoco", "--out", str(out)]
@@ -295,9 +315,10 @@ def test_compare_tabulates_runs_with_their_layout_seed_and_budget(runs, tmp_path
         compare_cli.main([str(whole), str(tmp_path / "nowhere"), "--out", str(out)])
 
 
-def test_stochastic_evaluation_is_kept_apart(evaluated):
-    whole, first = evaluated
-    ec = EvalConfig(episodes=2, level=2, backend=first["backend"], deterministic=False)
+def test_stochastic_evaluation_is_kept_apart(runs_c):
+    whole, _ = runs_c
+    first = evaluate(whole, EvalConfig(episodes=2, level=2, backend="mujoco"), video=False)
+    ec = EvalConfig(episodes=2, level=2, backend="mujoco", deterministic=False)
     summary = evaluate(whole, ec, video=False)
     assert summary["deterministic"] is False and first["deterministic"] is True
     assert "stochastic" in summary["trajectory"] and summary["trajectory"] != first["trajectory"]
@@ -318,11 +339,11 @@ def test_stochastic_evaluation_is_kept_apart(evaluated):
     assert 0 < lo <= summary["falls"] / 2 <= hi <= 1
 
 
-def test_deterministic_episodes_differ_by_their_start_noise(runs):
+def test_deterministic_episodes_differ_by_their_start_noise(runs_c):
     """On flat ground the mean policy's episodes differ only by the start's
     joint noise: with it they are distinct (and the tag says so), without it
     one episode is repeated."""
-    whole, _ = runs
+    whole, _ = runs_c
     trajectories = {}
     for noise in (0.0, 0.05):
         ec = EvalConfig(scenario="straight", episodes=2, backend="mujoco", joint_noise=noise)
@@ -354,11 +375,11 @@ def test_notebook_runs_on_a_tiny_run(swept, tmp_path):
     assert any("image/png" in o.get("data", {}) for o in outputs)  # the plots were drawn
 
 
-def test_video_renders_or_says_why_not(runs, capsys):
+def test_video_renders_or_says_why_not(runs_c, capsys):
     import quadteam
     from quadteam.evaluate import render_video
 
-    whole, _ = runs
+    whole, _ = runs_c
     env = quadteam.make_env("straight")
     qpos = np.tile(np.asarray(env._qpos0), (3, 1))
     out = render_video(env, qpos, whole / "eval" / "video_check")

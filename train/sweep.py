@@ -20,6 +20,7 @@ from pathlib import Path
 
 from quadteam import results
 from quadteam.sweep import SweepConfig, sweep
+from train import restore_interrupts
 from train.evaluate import add_rollout_args
 
 
@@ -42,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> list[dict]:
     args = build_parser().parse_args(argv)
+    restore_interrupts()
     try:
         sc = SweepConfig(
             masses=tuple(args.masses),

@@ -21,6 +21,7 @@ import argparse
 import dataclasses
 import os
 import re
+import signal
 import sys
 import time
 import tomllib
@@ -76,9 +77,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", type=Path, default=None, help="continue this run directory")
     p.add_argument(
         "--init-from", type=Path, default=None, metavar="RUN_DIR|POLICY.npz",
-        help="fine-tune: start the policy and observation statistics from another run's "
-        "policy.npz (same network); the value network, optimizer and environments start "
-        "fresh.  With --init-std the loaded policy's std is reset to that value",
+        help="fine-tune: start from another run's whole actor-critic: policy and observation "
+        "statistics from its policy.npz, the critic and Adam's moments from the checkpoint of "
+        "the same iteration where it is kept (else they start fresh, and it says so); the "
+        "environments start fresh.  With --init-std the loaded policy's std is reset to that "
+        "value",
     )  # fmt: skip
     p.add_argument("--env", action="append", default=[], metavar="NAME=VALUE")
     p.add_argument(
@@ -126,7 +129,8 @@ class _Renamed(argparse.Action):
 # What a config file may hold: these top-level keys and three tables.
 _CONFIG_KEYS = {"scenario", "time_limit_s", "final_eval_episodes", "backend"}
 _CONFIG_TABLES = {
-    "train": {f.name for f in dataclasses.fields(TrainConfig) if f.name != "network"},
+    # "policy": layout's old name, still read (with a note).
+    "train": {f.name for f in dataclasses.fields(TrainConfig) if f.name != "network"} | {"policy"},
     "network": {f.name for f in dataclasses.fields(NetworkConfig)},
     "env": None,  # scenario fields: checked by name when the scenario is built
 }
@@ -251,6 +255,20 @@ RUN_ERRORS = (
 )  # fmt: skip
 
 
+def _ceiling_note(run_dir: Path, old: TrainConfig, new: TrainConfig) -> tuple[str, ...]:
+    """A resume's note where it moves the noise schedule's ceiling at the
+    checkpoint's iteration (the schedule is a fraction of num_iterations)."""
+    from quadteam.ppo.train import std_ceiling
+
+    done = max(runner.complete_checkpoints(run_dir), default=0)
+    before, after = (float(std_ceiling(done, c)) for c in (old, new))
+    if before == after or not (new.std_anneal_to or old.std_anneal_to):
+        return ()
+    show = lambda x: "none" if x == float("inf") else f"{x:.3g}"  # noqa: E731
+    return (f"resume: the std's ceiling at iteration {done} moves from {show(before)} to "
+            f"{show(after)} (the noise schedule is a fraction of num_iterations)",)  # fmt: skip
+
+
 def _exit_now_if_main(message: str) -> None:
     """As a command: print ``message`` and exit 1 at once.  After a failed
     checkpoint write orbax's writer threads still hold callbacks that, run at
@@ -280,11 +298,16 @@ def _final_eval(run_dir: Path, episodes: int) -> None:
 
     print(f"evaluating the mean policy: {episodes} drawn starts at each end and the middle "
           "of the command range, MuJoCo C (Ctrl-C skips)", flush=True)  # fmt: skip
+    again = (f"{runner.python_command()} -m train.evaluate {run_dir} --episodes {episodes} "
+             "--seed 1")  # fmt: skip
     try:
         summaries = end_of_run(run_dir, episodes=episodes)
     except KeyboardInterrupt:
-        print(f"evaluation skipped; run it with: python -m train.evaluate {run_dir} "
-              f"--episodes {episodes} --seed 1", file=sys.stderr, flush=True)  # fmt: skip
+        print(f"evaluation skipped; run it with: {again}", file=sys.stderr, flush=True)
+        return
+    except (ValueError, OSError) as e:  # the training is kept whatever the evaluation met
+        print(f"warning: the end-of-run evaluation failed ({e}); the run is complete; "
+              f"evaluate it with: {again}", file=sys.stderr, flush=True)  # fmt: skip
         return
     for line in report(summaries):
         print(line, flush=True)
@@ -309,7 +332,7 @@ def _run(
         return {}
     except runner.TrainingInterrupted as e:
         print(str(e), file=sys.stderr, flush=True)
-        if not e.abandoned:
+        if not e.abandoned and e.signum == signal.SIGINT:  # SIGTERM: asked to end, so end
             _final_eval(run_dir, final_eval)
         raise SystemExit(e.exit_code) from None
     _final_eval(run_dir, final_eval)
@@ -325,7 +348,7 @@ def main(argv: list[str] | None = None) -> dict:
             scenario_cfg, train_cfg = runner.load_config(args.resume)
             overrides = _resume_overrides(args, train_cfg)
             changed = {k: v for k, v in overrides.items() if v != getattr(train_cfg, k)}
-            train_cfg = dataclasses.replace(train_cfg, **overrides)
+            old_cfg, train_cfg = train_cfg, dataclasses.replace(train_cfg, **overrides)
             try:  # refused before anything is built or rewritten (runner.train checks again)
                 runner.check_resume(args.resume, train_cfg)
             except runner.RunFinished as e:
@@ -335,6 +358,7 @@ def main(argv: list[str] | None = None) -> dict:
                 raise SystemExit(f"error: {e}") from None
             # Said once config.json records them (runner.save_config).
             notes = tuple(f"resume: {k} changes to {v!r}" for k, v in changed.items())
+            notes += _ceiling_note(args.resume, old_cfg, train_cfg)
             if args.backend is not None:  # the physics may change on resume (sim-to-sim)
                 scenario_cfg = dataclasses.replace(
                     scenario_cfg, backend=physics.resolve_backend(args.backend)

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import numpy as np
 import orbax.checkpoint as ocp
 
 from quadteam.fileio import atomic_write_text
@@ -166,7 +167,15 @@ def set_aside_damaged(directory: Path) -> list[tuple[Path, str]]:
 def read_raw(step_dir: Path) -> dict:
     """Checkpoint ``step_dir`` as saved, without a template: nested dicts and
     lists of arrays (a warm start reads the parts it can use from it)."""
-    return ocp.StandardCheckpointer().restore((Path(step_dir) / "default").resolve())
+    path = (Path(step_dir) / "default").resolve()
+    with ocp.PyTreeCheckpointer() as ckpt:
+        meta = ckpt.metadata(path)
+        tree = getattr(meta, "item_metadata", meta)  # the metadata's shape varies by version
+        tree = getattr(tree, "tree", tree)
+        # Host arrays: no device placement or sharding from the saving machine
+        # (a checkpoint of another device count restores alike).
+        args = jax.tree.map(lambda _: ocp.RestoreArgs(restore_type=np.ndarray), tree)
+        return ckpt.restore(path, restore_args=args)
 
 
 def restore(mgr: ocp.CheckpointManager, env: Any, template: TrainState) -> TrainState:

@@ -362,9 +362,13 @@ def claim(run_dir: Path):
             f"{run_dir} is in use by another training"
             f"{f' (pid {holder})' if holder else ''}; wait for it or choose another --run-dir"
         ) from None
-    f.truncate(0)
-    f.write(f"{os.getpid()}\n")
-    f.flush()
+    try:
+        f.truncate(0)
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+    except OSError as e:  # a full disk where the lock file itself could still be opened
+        f.close()
+        raise RunStorageError(f"cannot write in {run_dir}: {e.strerror or e}") from None
     # Owned now: what a writer killed mid-write left behind can go (its target is intact).
     for sub in (run_dir, run_dir / "eval"):
         if sub.is_dir():
@@ -632,7 +636,9 @@ def progress_fields(host: dict[str, Any]) -> dict[str, str]:
     a dropped or tilted payload), the payload's forward speed, the episode
     return (``-`` until an episode has ended), the terrain level."""
     ended = host.get("episode/count", 0.0)
-    early = sum(v for k, v in host.items() if k.startswith("event/") and k != "event/truncation")
+    # Every ended episode but a truncated one ended early (one step may raise
+    # several events, so they are not summed).
+    early = ended - host.get("event/truncation", 0.0)
     out = {
         "steps/s": f"{host.get('perf/steps_per_s', 0.0):.0f}",
         "fell": f"{early / ended:.2f}" if ended else "-",
@@ -817,17 +823,6 @@ def _train(
 _STORAGE_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errno.EDQUOT, errno.EIO}
 
 
-def _quiet_after_failure() -> None:
-    """Once a failed write has become one line: orbax's writer threads still log
-    the same failure, each with its traceback, from threads and coroutines
-    that wind down (dozens on a full disk); those echoes are dropped."""
-    import logging
-
-    logging.getLogger("absl").setLevel(logging.CRITICAL)
-    sys.unraisablehook = lambda unraisable: None
-    threading.excepthook = lambda args: None
-
-
 def _storage_failure(e: Exception) -> str | None:
     """What a failed write says in a few words (``No space left on device``), or
     None for an error that is no storage failure.  Orbax's tensorstore reports
@@ -852,7 +847,6 @@ def _write(run_dir: Path, mgr, what: str, fn, *args) -> Any:
         why = _storage_failure(e)
         if why is None:
             raise
-        _quiet_after_failure()
         kept = mgr.latest_step()
         raise RunStorageError(
             f"could not write {what} in {run_dir}: {why}; training stopped. Kept: "

@@ -167,7 +167,9 @@ class TrainConfig:
     the policy that learned), where a separate low-noise phase restarted
     from ``policy.npz`` with a fresh critic (docs/lab-log.md, sections 2e
     and 2h).  The ceiling moves a little
-    each iteration, so no update sees a jump in the policy's noise."""
+    each iteration, so no update sees a jump in the policy's noise.  The
+    schedule is a fraction of ``num_iterations``: a resume that changes that
+    moves the ceiling (the resume says so)."""
     std_anneal_start: float = 0.5
     """Fraction of ``num_iterations`` at which the std's ceiling starts to fall."""
     std_anneal_end: float = 0.9
@@ -189,6 +191,13 @@ class TrainConfig:
 
     def __post_init__(self):
         validate(self, _TRAIN_RULES)
+        require(
+            self.std_anneal_to <= self.network.init_std,
+            "std_anneal_to",
+            self.std_anneal_to,
+            f"must not exceed network.init_std={self.network.init_std} (the ceiling falls "
+            "from there)",
+        )
         require(
             self.std_anneal_end >= self.std_anneal_start,
             "std_anneal_end",

@@ -337,3 +337,25 @@ def test_summaries_record_the_training_range_and_flag_what_lies_outside(finished
     assert "payload 20 kg, trained at 8 kg" in notes
     written = json.loads(next(tmp_path.glob("*.json")).read_text())
     assert written["outside_training"] == summary["outside_training"]
+
+
+def test_a_config_file_can_chain_runs_with_init_from_and_run_dir(finished, tmp_path):
+    """The curve and terrain recipes start from the straight one's directory,
+    named in their config files (`init_from`, `run_dir`); flags still win."""
+    cfg = tmp_path / "chain.toml"
+    target = tmp_path / "chained"
+    cfg.write_text(
+        f'scenario = "straight"\ninit_from = "{finished}"\nrun_dir = "{target}"\n'
+        "[train]\nnum_envs = 4\nunroll_length = 5\nnum_minibatches = 2\n"
+        "num_epochs = 1\nnum_iterations = 1\n[network]\nhidden = [32, 32]\n"
+    )
+    train_cli.main(["--config", str(cfg), "--no-progress", "--backend", "mujoco"])
+    record = json.loads((target / runner.INIT_FILE).read_text())
+    assert record["source_iteration"] == 2
+    assert record["critic"] == str(finished / "checkpoints" / "2")
+    for name in ("curve", "terrain"):  # the shipped chains name the straight recipe's run
+        text = (Path(train_cli.CONFIG_DIR) / f"{name}.toml").read_text()
+        assert 'init_from = "runs/recipe-straight"' in text
+    assert (
+        'run_dir = "runs/recipe-straight"' in (Path(train_cli.CONFIG_DIR) / "cpu.toml").read_text()
+    )

@@ -127,7 +127,8 @@ class _Renamed(argparse.Action):
 
 
 # What a config file may hold: these top-level keys and three tables.
-_CONFIG_KEYS = {"scenario", "time_limit_s", "final_eval_episodes", "backend"}
+_CONFIG_KEYS = {"scenario", "time_limit_s", "final_eval_episodes", "backend", "run_dir",
+                "init_from"}  # fmt: skip
 _CONFIG_TABLES = {
     # "policy": layout's old name, still read (with a note).
     "train": {f.name for f in dataclasses.fields(TrainConfig) if f.name != "network"} | {"policy"},
@@ -406,13 +407,15 @@ def main(argv: list[str] | None = None) -> dict:
         env_overrides["backend"] = physics.resolve_backend(backend or "auto")
         env = quadteam.make_env(load_scenario(scenario, **env_overrides))
         init = None
-        if args.init_from is not None:
-            init = runner.WarmStart.of(args.init_from, reset_std=args.init_std)
+        init_from = args.init_from or file_cfg.get("init_from")  # the config's: a chain
+        if init_from is not None:
+            init = runner.WarmStart.of(init_from, reset_std=args.init_std)
     except (ValueError, TypeError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
 
     run_dir = (
         args.run_dir
+        or (Path(file_cfg["run_dir"]) if file_cfg.get("run_dir") else None)
         or Path("runs") / f"{scenario}-{train_cfg.layout}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
     print(f"run directory: {run_dir} (physics: {env.backend})", flush=True)

@@ -12,17 +12,36 @@ import numpy as np
 from quadteam.fileio import atomic_path
 from quadteam.ppo.runner import CONFIG_FILE, METRICS_FILE, metrics_path, read_metrics
 
+REPO = Path(__file__).resolve().parent.parent
+"""The repository's root: where ``runs/`` and ``results/`` are, wherever a
+notebook or script runs from."""
+HEADLINE_RUN = REPO / "results" / "recipe-S0"
+"""The committed run shown where no run of one's own exists yet."""
 
-def find_run(run_dir: str | os.PathLike | None = None, root: str = "runs") -> Path:
-    """``run_dir``, else ``$QUADTEAM_RUN_DIR``, else the newest run under ``root``."""
+
+def find_run(
+    run_dir: str | os.PathLike | None = None, root: str | os.PathLike | None = None
+) -> Path:
+    """``run_dir``, else ``$QUADTEAM_RUN_DIR``, else the newest run under ``root``
+    (default the repository's ``runs/``), else the committed headline run.
+
+    A relative path is read from the working directory, else from the
+    repository's root (a notebook runs in ``notebooks/``).
+    """
     chosen = run_dir or os.environ.get("QUADTEAM_RUN_DIR")
     if chosen:
         path = Path(chosen)
+        if not path.is_absolute() and not path.exists() and (REPO / path).exists():
+            path = REPO / path
     else:
-        runs = sorted(Path(root).glob(f"*/{CONFIG_FILE}"), key=lambda p: p.stat().st_mtime)
-        if not runs:
+        root = Path(root) if root is not None else REPO / "runs"
+        runs = sorted(root.glob(f"*/{CONFIG_FILE}"), key=lambda p: p.stat().st_mtime)
+        if runs:
+            path = runs[-1].parent
+        elif (HEADLINE_RUN / CONFIG_FILE).exists():
+            path = HEADLINE_RUN
+        else:
             raise FileNotFoundError(f"no run directory under {root}/: run `make train` first")
-        path = runs[-1].parent
     if not (path / CONFIG_FILE).exists():
         raise FileNotFoundError(f"{path} is not a run directory ({CONFIG_FILE} missing)")
     return path

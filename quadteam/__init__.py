@@ -9,6 +9,15 @@ _FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler"
 if _FLAG not in _os.environ.get("XLA_FLAGS", ""):
     _os.environ["XLA_FLAGS"] = f"{_os.environ.get('XLA_FLAGS', '')} {_FLAG}=false".strip()
 
+# Videos on a machine without a display: MuJoCo's offscreen renderer through
+# EGL (Mesa's on a CPU, the driver's on a GPU).  Only where the library is
+# there: MuJoCo fails on import if MUJOCO_GL names a missing backend.
+if "MUJOCO_GL" not in _os.environ and not _os.environ.get("DISPLAY"):
+    import ctypes.util as _ctypes_util
+
+    if _ctypes_util.find_library("EGL"):
+        _os.environ["MUJOCO_GL"] = "egl"
+
 
 def _import_mjx_quietly() -> None:
     """``mujoco.mjx`` prints "Failed to import warp" twice when the optional

@@ -25,7 +25,7 @@ import numpy as np
 from quadteam import metrics, physics, rewards, spatial
 from quadteam.config import COMMAND_LIMITS, load_scenario, override_scenario
 from quadteam.env import TeamEnv
-from quadteam.fileio import atomic_savez_compressed, atomic_write_text
+from quadteam.fileio import atomic_path, atomic_savez_compressed, atomic_write_text
 from quadteam.ppo import runner
 from quadteam.ppo.normalizer import preprocessor
 from quadteam.ppo.rollout import make_policy
@@ -438,20 +438,40 @@ def video_file(stem: Path, suffix: str) -> Path:
     return Path(stem).with_name(Path(stem).name + suffix)
 
 
-def render_video(env: TeamEnv, qpos: np.ndarray, stem: Path, fps: int = 50) -> str | None:
-    """Renders ``qpos [T, nq]`` from the chase camera; returns the file or None.
+def render_frames(model, renderer, qpos: np.ndarray, progress: str | None = None) -> list:
+    """One RGB image ``[H, W, 3]`` per row of ``qpos [T, nq]``, from the chase camera."""
+    from tqdm.auto import tqdm
+
+    data = mujoco.MjData(model)
+    frames = []
+    for q in tqdm(qpos, desc=progress, unit="frame", leave=False, disable=progress is None):
+        data.qpos[:] = q
+        mujoco.mj_forward(model, data)
+        renderer.update_scene(data, camera="chase")
+        frames.append(renderer.render().copy())
+    return frames
+
+
+def render_video(
+    env: TeamEnv, qpos: np.ndarray, stem: Path, fps: int = 25, size: tuple[int, int] = (480, 270)
+) -> str | None:
+    """Renders ``qpos [T, nq]`` from the chase camera to ``stem.gif``; returns the file or None.
 
     Needs an OpenGL backend for MuJoCo's offscreen renderer: ``MUJOCO_GL=egl``
-    (a GPU machine, or a CPU one with Mesa's EGL, Debian's ``libegl1`` and
+    (``import quadteam`` sets it where libEGL exists and no display does: a
+    GPU machine, or a CPU one with Mesa's EGL, Debian's ``libegl1`` and
     ``libgl1-mesa-dri``).  Without one it says so and returns None; the
-    trajectory is written regardless.  The file is ``stem`` + ``.mp4`` (or
-    ``.gif``): the stem's own dots (``_j0.05``) are kept.
+    trajectory is written regardless.  ``fps`` frames a second of simulated
+    time (25: every fourth control step), ``size`` (width, height) in pixels:
+    a 4 s episode is 100 frames, about 1-2 MB, a minute or two on 2 CPU cores.
+    The file is ``stem`` + ``.gif``: the stem's own dots (``_j0.05``) are kept.
     """
     global _NO_GL
     model = env.mj_model
+    width, height = size
     if _NO_GL is None:
         try:
-            renderer = mujoco.Renderer(model, height=360, width=640)
+            renderer = mujoco.Renderer(model, height=height, width=width)
         except Exception as e:  # noqa: BLE001 - every GL failure means the same here
             _NO_GL = str(e)
     if _NO_GL is not None:
@@ -461,24 +481,16 @@ def render_video(env: TeamEnv, qpos: np.ndarray, stem: Path, fps: int = 50) -> s
         print(f"no video: MuJoCo's offscreen renderer needs an OpenGL backend "
               f"({_NO_GL.splitlines()[0] if _NO_GL else 'unknown'}){hint}")  # fmt: skip
         return None
-    data = mujoco.MjData(model)
     every = max(1, int(round(1.0 / (fps * env.dt))))
-    frames = []
-    for q in qpos[::every]:
-        data.qpos[:] = q
-        mujoco.mj_forward(model, data)
-        renderer.update_scene(data, camera="chase")
-        frames.append(renderer.render().copy())
-    renderer.close()
     try:
-        import imageio.v2 as imageio
+        frames = render_frames(model, renderer, qpos[::every], progress=f"video {stem.name}")
+    finally:
+        renderer.close()
+    from PIL import Image
 
-        path = video_file(stem, ".mp4")
-        imageio.mimwrite(path, frames, fps=fps)
-    except Exception:  # noqa: BLE001 - no imageio or no ffmpeg: fall back to GIF
-        from PIL import Image
-
-        path = video_file(stem, ".gif")
-        images = [Image.fromarray(f) for f in frames]
-        images[0].save(path, save_all=True, append_images=images[1:], duration=1000 // fps, loop=0)
+    path = video_file(stem, ".gif")
+    images = [Image.fromarray(f) for f in frames]
+    with atomic_path(path) as tmp:
+        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
+                       duration=1000 // fps, loop=0, optimize=True)  # fmt: skip
     return str(path)

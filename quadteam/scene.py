@@ -337,13 +337,19 @@ def build_spec(cfg: SceneConfig, flat: bool = False) -> mujoco.MjSpec:
         group=1,
     )
     payload.add_site(name="payload_center")
-    # Camera following the team from behind and above, for evaluation videos.
+    # Camera following the team (its centre of mass) from behind and to the
+    # left, low enough to look under the 4 x 4 m payload at the robots' legs:
+    # 6.6 m from the centre, 1.4 m up, looking 9 degrees down.
     spec.worldbody.add_camera(
         name="chase",
-        pos=[-7.0, -7.0, 6.0],
-        xyaxes=[1, -1, 0, 0.45, 0.45, 0.77],
+        pos=[-3.5, -5.5, 1.4],
+        xyaxes=[0.844, -0.537, 0.0, 0.082, 0.128, 0.989],
         mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM,
     )
+    # A sun from above, so the terrain's hills show in the video.
+    spec.worldbody.add_light(name="sun", pos=[0.0, 0.0, 8.0], dir=[0.3, 0.2, -1.0],
+                             type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+                             diffuse=[0.6, 0.6, 0.6])  # fmt: skip
     return spec
 
 

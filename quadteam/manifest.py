@@ -1,0 +1,108 @@
+"""``results/MANIFEST.json``: every file kept under ``results/``, what it backs.
+
+The clone stays small only if what is kept is listed and bounded: each kept
+run is its config, policy, gzipped metrics and evaluation summaries (no
+checkpoints, no trajectories), each run under :data:`RUN_LIMIT`, the whole
+folder under :data:`TOTAL_LIMIT`.  ``python -m quadteam.manifest`` rewrites
+the manifest from the tree; the test suite checks the tree against it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+from quadteam.fileio import atomic_write_text
+
+ROOT = Path(__file__).resolve().parent.parent / "results"
+MANIFEST = "MANIFEST.json"
+TOTAL_LIMIT = 25 * 2**20  # bytes: the whole of results/
+RUN_LIMIT = 3 * 2**20  # bytes: one kept run
+# What each kept entry backs (RESULTS.md's rows); anything else is not kept.
+BACKS = {
+    "recipe-S0": "row 0: make train, seed 0 (the recipe from scratch)",
+    "straight-L1-polished": "row 1: straight, seed 0 of the old chain",
+    "straight-S1-polished": "row 1: straight, seed 1 of the old chain (Fig. 4 figure)",
+    "straight-S2-polished": "row 1: straight, seed 2 of the old chain",
+    "straight-S1-startnoise-550": "row 1b: the best straight policy of the old chain",
+    "speed-finetuned": "row 2: parameterized velocity (Fig. 7)",
+    "curve-finetuned-long": "row 3: curve (Fig. 5)",
+    "fig8-polished": "row 4: decentralized against centralized (Fig. 8)",
+    "terrain-finetuned-long-resumed": "row 5: rough terrain (Fig. 6); also the world test",
+    "seeds-straight.png": "lab log 2b: learning curves of the three straight seeds",
+}
+
+
+def _entry(path: Path) -> str:
+    """The BACKS key a file under results/ belongs to: its run folder, or its
+    top-level stem before the first dot or dash-suffix (``fig8-polished.csv``,
+    ``fig8-polished-summary.json`` -> ``fig8-polished``)."""
+    rel = path.relative_to(ROOT)
+    if len(rel.parts) > 1:
+        return rel.parts[0]
+    name = rel.name
+    for key in BACKS:
+        if name == key or name.startswith(key + ".") or name.startswith(key + "-summary"):
+            return key
+    return name
+
+
+def build(root: Path = ROOT) -> dict:
+    """The manifest of ``root`` as it is: size, SHA-256 and what each file backs."""
+    files = {}
+    for path in sorted(p for p in root.rglob("*") if p.is_file() and p.name != MANIFEST):
+        data = path.read_bytes()
+        key = _entry(path)
+        files[str(path.relative_to(root))] = {
+            "bytes": len(data),
+            "sha256": hashlib.sha256(data).hexdigest(),
+            "backs": BACKS.get(key),
+        }
+    return {"total_bytes": sum(f["bytes"] for f in files.values()), "files": files}
+
+
+def problems(root: Path = ROOT) -> list[str]:
+    """What is wrong with ``root`` against its manifest and the limits (empty: nothing)."""
+    out = []
+    recorded = json.loads((root / MANIFEST).read_text())["files"]
+    now = build(root)["files"]
+    for name in sorted(set(now) - set(recorded)):
+        out.append(f"{name} is not in {MANIFEST} (python -m quadteam.manifest lists it)")
+    for name in sorted(set(recorded) - set(now)):
+        out.append(f"{name} is in {MANIFEST} but missing")
+    for name in sorted(set(now) & set(recorded)):
+        if now[name]["sha256"] != recorded[name]["sha256"]:
+            out.append(f"{name} differs from its SHA-256 in {MANIFEST}")
+        if now[name]["backs"] is None:
+            out.append(f"{name} backs no row of RESULTS.md (quadteam.manifest.BACKS)")
+        if name.endswith(".npz") and not name.endswith("/policy.npz"):
+            out.append(f"{name} is a trajectory: never kept (make it again by evaluating)")
+        if "/checkpoints/" in f"/{name}":
+            out.append(f"{name} is a checkpoint: never kept")
+    total = sum(f["bytes"] for f in now.values())
+    if total > TOTAL_LIMIT:
+        out.append(f"results/ holds {total / 2**20:.1f} MB, over {TOTAL_LIMIT / 2**20:.0f} MB")
+    runs: dict[str, int] = {}
+    for name, f in now.items():
+        if "/" in name:
+            runs[name.split("/")[0]] = runs.get(name.split("/")[0], 0) + f["bytes"]
+    for run, size in sorted(runs.items()):
+        if size > RUN_LIMIT:
+            limit = RUN_LIMIT / 2**20
+            out.append(f"results/{run} holds {size / 2**20:.1f} MB, over {limit:.0f} MB")
+    return out
+
+
+def main() -> None:
+    manifest = build()
+    atomic_write_text(ROOT / MANIFEST, json.dumps(manifest, indent=1) + "\n")
+    print(f"wrote {ROOT / MANIFEST}: {len(manifest['files'])} files, "
+          f"{manifest['total_bytes'] / 2**20:.1f} MB")  # fmt: skip
+    for p in problems():
+        print(f"problem: {p}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+"""ONNX export: the exported robots act as the JAX policy does.
+
+On 1000 observations a robot recorded from a rollout of a committed
+headline policy, each robot's ONNX file (run by onnxruntime) gives the JAX
+policy's mean action within 1e-5, and its joint targets are the PD's.
+"""
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jp
+import numpy as np
+import pytest
+
+from quadteam.evaluate import EvalConfig, eval_env
+from quadteam.export import export
+from quadteam.ppo import runner
+from quadteam.ppo.normalizer import preprocessor
+from quadteam.ppo.train import make_networks
+from train import export as export_cli
+
+RUN = Path(__file__).resolve().parent.parent / "results" / "straight-S1-startnoise-550"
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    """1000 observations per robot (50 environments x 20 steps of the mean policy)
+    and the JAX policy's mean actions for them."""
+    _, train_cfg = runner.load_config(RUN)
+    env = eval_env(RUN, EvalConfig(backend="mujoco"))
+    nets = make_networks(env, train_cfg)
+    params, stats = runner.load_policy(RUN, nets.init(jax.random.PRNGKey(0)))
+    prep = preprocessor(jax.tree.map(jp.asarray, stats), train_cfg.normalize_observations)
+    mean_action = jax.jit(lambda obs: nets.policy(params, prep(obs))[0])
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 50))
+    step = jax.jit(jax.vmap(env.step))
+    obs = []
+    for _ in range(20):
+        obs.append(np.asarray(state.obs))
+        state = step(state, mean_action(state.obs))
+    obs = np.concatenate(obs)  # [1000, A, 196]
+    return obs, np.asarray(mean_action(jp.asarray(obs))), env
+
+
+def test_onnx_robots_equal_the_jax_policy(recorded, tmp_path):
+    import onnxruntime as ort
+
+    obs, want, env = recorded
+    team = export_cli.main([str(RUN), "--out", str(tmp_path)])
+    assert team["files"] == [f"robot_{i}.onnx" for i in range(4)]
+    for i, name in enumerate(team["files"]):
+        assert (tmp_path / name).stat().st_size <= 2e6  # <= 2 MB a robot
+        session = ort.InferenceSession(str(tmp_path / name), providers=["CPUExecutionProvider"])
+        action, target = session.run(None, {"obs": obs[:, i].astype(np.float32)})
+        assert action.shape == (1000, 12)
+        assert np.abs(action - want[:, i]).max() <= 1e-5, np.abs(action - want[:, i]).max()
+        standing = np.asarray(env._standing)[i] if np.ndim(env._standing) > 1 else env._standing
+        np.testing.assert_allclose(
+            target, np.asarray(standing) + env.config.action_scale * action, atol=1e-6
+        )
+    assert team["observation"]["size"] == 196 and len(team["action"]["joints"]) == 12
+    assert team["control_dt_s"] == pytest.approx(0.01)
+
+
+def test_export_refuses_what_is_no_run(tmp_path):
+    with pytest.raises(SystemExit, match="not a run directory"):
+        export_cli.main([str(tmp_path)])
+    (tmp_path / "config.json").write_text((RUN / "config.json").read_text())
+    (tmp_path / "policy.npz").write_bytes(b"")
+    with pytest.raises(ValueError, match="not a readable policy file"):
+        export(tmp_path)

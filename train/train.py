@@ -336,6 +336,14 @@ def _run(
         if not e.abandoned and e.signum == signal.SIGINT:  # SIGTERM: asked to end, so end
             _final_eval(run_dir, final_eval)
         raise SystemExit(e.exit_code) from None
+    if last:  # a resume that trained nothing returned early
+        print(
+            f"done: {last.get('iteration')} iterations, {last.get('env_steps')} env steps, "
+            f"return {last.get('episode/return', float('nan')):.3f}, "
+            f"{last.get('perf/steps_per_s', 0):.0f} env steps/s, "
+            f"compile {last.get('perf/compile_s', 0):.1f} s; run directory {run_dir}",
+            flush=True,
+        )
     _final_eval(run_dir, final_eval)
     return last
 
@@ -422,13 +430,6 @@ def main(argv: list[str] | None = None) -> dict:
     if time_limit is not None:
         print(f"time limit: {time_limit:.0f} s of training (compilation excluded)", flush=True)
     last = _run(env, train_cfg, run_dir, False, args, time_limit, init, final_eval)
-    print(
-        f"done: {last.get('iteration')} iterations, {last.get('env_steps')} env steps, "
-        f"return {last.get('episode/return', float('nan')):.3f}, "
-        f"{last.get('perf/steps_per_s', 0):.0f} env steps/s, "
-        f"compile {last.get('perf/compile_s', 0):.1f} s",
-        flush=True,
-    )
     return last
 
 

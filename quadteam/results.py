@@ -85,15 +85,21 @@ def plot_learning_curves(metrics: dict[str, np.ndarray], fig=None):
         ("episode return", ["episode/return"]),
         ("reward terms (weighted, per step)", [k for k in metrics if k.startswith("reward/")]),
         ("losses", ["loss/policy", "loss/value", "loss/approx_kl"]),
-        ("policy", ["policy/entropy", "loss/explained_variance"]),
+        ("policy", ["policy/std", "policy/std_ceiling", "loss/explained_variance"]),
         ("payload", ["payload/forward_speed", "payload/yaw_rate"]),
-        ("curriculum level", ["curriculum/level_mean", "curriculum/level_max"]),
-    ]
+        ("curriculum level", ["curriculum/level_mean", "curriculum/level_max"])
+        if np.nanmax(metrics.get("curriculum/level_max", [0.0])) > 0  # terrain rose
+        else ("episodes ended early, per iteration",
+              ["event/fall", "event/payload_drop", "event/payload_tilt"]),
+    ]  # fmt: skip
     for i, (title, keys) in enumerate(panels):
         ax = fig.add_subplot(2, 3, i + 1)
         for k in keys:
             if k in metrics:
-                ax.plot(steps, metrics[k], label=k.split("/", 1)[1])
+                y = metrics[k]
+                if k == "policy/std_ceiling":  # logged as 1e9 while there is none
+                    y = np.where(y > 1e8, np.nan, y)
+                ax.plot(steps, y, label=k.split("/", 1)[1])
         ax.set_title(title)
         ax.set_xlabel("env steps")
         if len(keys) > 1:

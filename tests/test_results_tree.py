@@ -2,7 +2,8 @@
 
 Every file under results/ is in results/MANIFEST.json with its SHA-256 and
 the row it backs; no trajectory or checkpoint is kept; each run is under
-3 MB and the whole under 25 MB; RESULTS.md's figures exist; the notebook is
+3 MB and the whole under 25 MB; RESULTS.md's figures exist (a PNG under
+300 kB, a GIF under 2 MB); the notebook is
 kept without outputs.
 """
 
@@ -26,7 +27,8 @@ def test_every_figure_results_md_shows_is_there_and_small():
     for fig in figures:
         path = ROOT / fig
         assert path.is_file(), fig
-        assert path.stat().st_size <= 300 * 1024, fig
+        limit = 2 * 2**20 if fig.endswith(".gif") else 300 * 1024  # a video, or a figure
+        assert path.stat().st_size <= limit, fig
     assert len(text.splitlines()) <= 200
 
 

@@ -30,6 +30,10 @@ from pathlib import Path
 import quadteam
 from quadteam import physics
 from quadteam.config import load_scenario, parse_bool
+
+# Imported with the rest, not when training ends: a run of an hour must not
+# read code edited while it trained (a mixed old and new module failed one).
+from quadteam.evaluate import end_of_run, report
 from quadteam.ppo import runner
 from quadteam.ppo.checkpoint import CheckpointError
 from quadteam.ppo.networks import NetworkConfig
@@ -295,8 +299,6 @@ def _final_eval(run_dir: Path, episodes: int) -> None:
     """The run's own verdict: its mean policy over drawn starts, a few lines printed."""
     if episodes <= 0:
         return
-    from quadteam.evaluate import end_of_run, report
-
     print(f"evaluating the mean policy: {episodes} drawn starts at each end and the middle "
           "of the command range, MuJoCo C (Ctrl-C skips)", flush=True)  # fmt: skip
     again = (f"{runner.python_command()} -m train.evaluate {run_dir} --episodes {episodes} "

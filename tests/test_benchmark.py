@@ -22,15 +22,20 @@ def test_measure_mujoco_c_on_all_cores(rough):
     assert r["finite"] and r["env_steps_per_s"] > 0 and r["threads"] == 2
 
 
-def test_measure_training_of_one_layout(rough):
+# The two training rows on MuJoCo C only: the MJX training iteration is
+# compiled and checked by test_runner's MJX runs and test_ppo_train; here
+# they cost 4 min of a 2-core CI machine for no other path.
+def test_measure_training_of_one_layout(rough_c):
+    rough = rough_c
     r = benchmark.measure_training(rough.env, "shared", 4, 2, num_minibatches=2, iterations=1,
                                    hidden=(16,))  # fmt: skip
     assert r["finite"] and r["env_steps_per_s"] > 0 and r["compile_iteration_s"] > 0
 
 
-def test_brax_stock_ppo_runs_on_the_team_env(rough):
+def test_brax_stock_ppo_runs_on_the_team_env(rough_c):
     from quadteam.brax_compat import measure_brax_ppo
 
+    rough = rough_c
     r = measure_brax_ppo(rough.env, num_envs=4, unroll_length=2, num_minibatches=2,
                          iterations=4, hidden=(8,))  # fmt: skip
     assert len(r["sps_per_epoch"]) == 3 and r["env_steps_per_s"] > 0

@@ -281,8 +281,10 @@ def _exit_now_if_main(message: str) -> None:
     closed event loop; every file of the run is already closed by now."""
     if __name__ != "__main__":
         return
-    print(message, file=sys.stderr, flush=True)
+    from quadteam.ppo import checkpoint
+
     sys.stdout.flush()
+    os.write(checkpoint.REAL_STDERR or 2, (message + "\n").encode())
     os._exit(1)
 
 
@@ -365,7 +367,8 @@ def main(argv: list[str] | None = None) -> dict:
             except runner.RunFinished as e:
                 print(str(e), flush=True)
                 return {}
-            except (runner.NothingToResume, runner.MetricsUnreadable) as e:
+            except (runner.NothingToResume, runner.MetricsUnreadable, runner.RunDirInUse,
+                    runner.RunStorageError) as e:  # fmt: skip
                 raise SystemExit(f"error: {e}") from None
             # Said once config.json records them (runner.save_config).
             notes = tuple(f"resume: {k} changes to {v!r}" for k, v in changed.items())
@@ -436,6 +439,9 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
+    from quadteam.ppo import checkpoint as _checkpoint
+
+    _checkpoint.KEEP_QUIET_AFTER_FAILURE = True  # see _exit_now_if_main
     try:
         main(sys.argv[1:])
     except KeyboardInterrupt:  # Ctrl-C before the run owns its directory (building the env)

@@ -78,6 +78,13 @@ def save(mgr: ocp.CheckpointManager, env: Any, state: TrainState) -> int:
     return step
 
 
+KEEP_QUIET_AFTER_FAILURE = False
+"""Set by a command (``python -m train.train``): after a failed save stderr
+stays held for the rest of the process, whose one error line goes to
+:data:`REAL_STDERR`.  A library caller keeps its stderr."""
+REAL_STDERR: int | None = None
+
+
 @contextlib.contextmanager
 def _stderr_held():
     """What the save writes to stderr (file descriptor 2, so C++ and its threads
@@ -98,13 +105,21 @@ def _stderr_held():
         ok = True
     finally:
         sys.stderr.flush()
-        os.dup2(saved, 2)
-        os.close(saved)
-        if ok:
-            held.seek(0)
-            text = held.read()
-            if text:
-                os.write(2, text)
+        if not ok and KEEP_QUIET_AFTER_FAILURE:
+            # A command about to exit: orbax's winding-down threads would
+            # still print their echoes of the failure to stderr; it stays
+            # held, and the command's one line goes to the real one.
+            global REAL_STDERR
+            REAL_STDERR = saved
+            sys.stderr = open(os.devnull, "w")  # noqa: SIM115 - for the rest of the process
+        else:
+            os.dup2(saved, 2)
+            os.close(saved)
+            if ok:
+                held.seek(0)
+                text = held.read()
+                if text:
+                    os.write(2, text)
         held.close()
 
 

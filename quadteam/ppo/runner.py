@@ -79,7 +79,7 @@ class RunStorageError(OSError):
     """A run directory that cannot be written (read-only, full, gone)."""
 
 
-class NothingToResume(ValueError):
+class NothingToResume(checkpoint.CheckpointError):
     """A resume that would train nothing, or has no checkpoint to start from."""
 
 
@@ -457,7 +457,7 @@ def complete_checkpoints(run_dir: Path) -> list[int]:
     return [s for s in steps if checkpoint.verify(d / str(s)) is None]
 
 
-def check_resume(run_dir: Path, cfg: TrainConfig) -> int:
+def check_resume(run_dir: Path, cfg: TrainConfig, check_lock: bool = True) -> int:
     """The iteration a resume of ``run_dir`` to ``cfg.num_iterations`` starts from.
 
     Checked before anything is built or written: damaged metrics
@@ -466,6 +466,10 @@ def check_resume(run_dir: Path, cfg: TrainConfig) -> int:
     raises :class:`RunFinished`.
     """
     run_dir = Path(run_dir)
+    # Another training in it: say that, not what it lacks (``check_lock=False``
+    # for the caller that holds the lock itself).
+    if check_lock and (run_dir / LOCK_FILE).exists():
+        claim(run_dir).close()
     resume_metrics(run_dir)
     steps = complete_checkpoints(run_dir)
     if not steps:
@@ -706,7 +710,7 @@ def _train(
             "or choose another --run-dir"
         )
     if resume:  # refused (damaged metrics, no checkpoint) before config.json is rewritten
-        check_resume(run_dir, cfg)
+        check_resume(run_dir, cfg, check_lock=False)  # train() holds the lock
     trainer = make_train(env, cfg)
     if init_from is not None:  # before anything is written: a refusal leaves nothing
         init_from.check(env, cfg, trainer)

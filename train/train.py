@@ -265,7 +265,7 @@ def _ceiling_note(run_dir: Path, old: TrainConfig, new: TrainConfig) -> tuple[st
     checkpoint's iteration (the schedule is a fraction of num_iterations)."""
     from quadteam.ppo.train import std_ceiling
 
-    done = max(runner.complete_checkpoints(run_dir), default=0)
+    done = runner.latest_intact_checkpoint(run_dir) or 0
     before, after = (float(std_ceiling(done, c)) for c in (old, new))
     if before == after or not (new.std_anneal_to or old.std_anneal_to):
         return ()

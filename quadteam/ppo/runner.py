@@ -447,14 +447,19 @@ def truncate_metrics(run_dir: Path, iteration: int) -> None:
     (run_dir / METRICS_ARCHIVE).unlink(missing_ok=True)
 
 
-def complete_checkpoints(run_dir: Path) -> list[int]:
-    """The steps of ``run_dir``'s complete, intact checkpoints, oldest first
-    (a save killed midway leaves only a temporary directory; nothing is moved)."""
+def latest_intact_checkpoint(run_dir: Path) -> int | None:
+    """The step of ``run_dir``'s newest complete, intact checkpoint, or None.
+
+    A save killed midway leaves only a temporary directory; a damaged one is
+    passed over (not moved).  Checked newest first, so a resume hashes one
+    checkpoint, not all of them.
+    """
     d = Path(run_dir) / CHECKPOINT_DIR
     if not d.is_dir():
-        return []
-    steps = sorted(int(p.name) for p in d.iterdir() if p.is_dir() and p.name.isdigit())
-    return [s for s in steps if checkpoint.verify(d / str(s)) is None]
+        return None
+    steps = sorted((int(p.name) for p in d.iterdir() if p.is_dir() and p.name.isdigit()),
+                   reverse=True)  # fmt: skip
+    return next((s for s in steps if checkpoint.verify(d / str(s)) is None), None)
 
 
 def check_resume(run_dir: Path, cfg: TrainConfig, check_lock: bool = True) -> int:
@@ -471,14 +476,13 @@ def check_resume(run_dir: Path, cfg: TrainConfig, check_lock: bool = True) -> in
     if check_lock and (run_dir / LOCK_FILE).exists():
         claim(run_dir).close()
     resume_metrics(run_dir)
-    steps = complete_checkpoints(run_dir)
-    if not steps:
+    done = latest_intact_checkpoint(run_dir)
+    if done is None:
         hint = (f"; to train on from its policy, start a new run with --init-from {run_dir}"
                 if (run_dir / POLICY_FILE).exists() else "")  # fmt: skip
         raise NothingToResume(
             f"no complete checkpoint in {run_dir / CHECKPOINT_DIR} to resume from{hint}"
         )
-    done = steps[-1]
     if cfg.num_iterations < done:
         raise NothingToResume(
             f"{run_dir} has done {done} iterations: --num_iterations {cfg.num_iterations} "

@@ -17,7 +17,7 @@ STEPS  ?= 50
 BACKENDS ?= mujoco mjx
 BENCH_ARGS ?=
 
-.PHONY: setup test lint format train bench clean
+.PHONY: setup test test-fast lint format train bench clean
 
 setup: $(STAMP)
 
@@ -27,8 +27,17 @@ $(STAMP): pyproject.toml requirements.lock
 	$(PY) -m pip install -q -c requirements.lock -e '.[dev]'
 	touch $(STAMP)
 
+# Two workers (one per core of a 2-core machine; compiling is single-threaded),
+# tests grouped so each expensive fixture is built once (tests/conftest.py).
+TEST_WORKERS ?= 2
+PYTEST := $(PY) -m pytest -x -q -n $(TEST_WORKERS) --dist loadgroup
+
 test: setup
-	$(PY) -m pytest -x -q tests
+	$(PYTEST) tests
+
+# The edit loop: everything but the tests marked slow (MJX compiles, training runs).
+test-fast: setup
+	$(PYTEST) -m "not slow" tests
 
 lint: setup
 	$(VENV)/bin/ruff check quadteam train tests

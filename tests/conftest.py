@@ -10,7 +10,21 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/toy_env.py
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
+# XLA flags for the suite, added to the caller's (the Makefile sets the
+# first).  The suite's cost is compiling, not running: with the CPU backend's
+# LLVM optimisation off an MJX step compiles in about half the time (53 s ->
+# 28 s on 2 cores) and runs 2.3x slower, which the few steps a test takes
+# do not notice.  The programs (HLO) are the same; only the machine code is
+# less optimised, so results agree with the default build to float rounding.
+# QUADTEAM_TEST_XLA_OPT=1 keeps the default optimisation.
+SUITE_XLA_FLAGS = ["--xla_cpu_enable_concurrency_optimized_scheduler=false"]
+if os.environ.get("QUADTEAM_TEST_XLA_OPT") != "1":
+    SUITE_XLA_FLAGS += [
+        "--xla_backend_optimization_level=0",
+        "--xla_llvm_disable_expensive_passes=true",
+    ]
+_flags = os.environ.get("XLA_FLAGS", "").split()
+os.environ["XLA_FLAGS"] = " ".join(_flags + [f for f in SUITE_XLA_FLAGS if f not in _flags])
 # One persistent compilation cache for the session, shared with the CLI
 # subprocesses the tests start: a program that several tests build alike (a
 # run's iteration, an evaluation's rollout) is compiled once: the suite took
@@ -51,7 +65,62 @@ def rough_c():
     return Compiled(quadteam.make_env("terrain", zscale_max=0.1, backend="mujoco"))
 
 
+@pytest.fixture(scope="session")
+def flat_mjx():
+    """The straight scenario (a plane, no heightfield) on MJX: test_physics and
+    test_env share its compiled reset and step (batches of two)."""
+    return Compiled(quadteam.make_env("straight", backend="mjx"))
+
+
 @pytest.fixture(scope="session", params=["mjx", "mujoco"])
 def rough(request):
     """The environment contract holds for both backends: tests taking this run twice."""
     return request.getfixturevalue("rough_mjx" if request.param == "mjx" else "rough_c")
+
+
+# --- two tiers and two workers ---------------------------------------------
+# `make test` runs every test on two pytest-xdist workers (one per core of the
+# 2-core CI machine: compiling is single-threaded).  Tests are scheduled in
+# groups that each need one expensive thing built once per worker: the
+# session's MJX environments, each test_runner run pair, and otherwise a
+# test's own module (its module-scoped runs).  Heavy groups start first so
+# the two workers finish together.  `make test-fast` leaves out the tests
+# marked slow: those that compile an MJX step or train a run.
+MJX_ENV_FIXTURES = {"rough_mjx", "flat_mjx"}
+TRAINING_MODULES = {
+    "test_runner", "test_faults", "test_faults_files", "test_export",
+    "test_ppo_train", "test_benchmark", "test_evaluate_world", "test_video",
+}  # fmt: skip
+# Longest first (seconds on 2 quiet cores, measured with --durations).
+GROUP_ORDER = ["runner-mjx", "mjx-env", "test_runner", "test_faults", "test_faults_files",
+               "test_ppo_train", "test_benchmark"]  # fmt: skip
+
+
+def _group(item) -> str:
+    params = getattr(getattr(item, "callspec", None), "params", {})
+    module = item.module.__name__
+    if module == "test_runner":
+        return "runner-mjx" if params.get("runs") == "mjx" else "test_runner"
+    if params.get("rough") == "mjx" or MJX_ENV_FIXTURES & set(item.fixturenames):
+        return "mjx-env"
+    return module
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m deselects by the marks added here
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        group = _group(item)
+        item.add_marker(pytest.mark.xdist_group(group))
+        if group in ("runner-mjx", "mjx-env") or item.module.__name__ in TRAINING_MODULES:
+            item.add_marker(pytest.mark.slow)
+
+
+class _HeavyFirst:
+    @pytest.hookimpl(trylast=True)  # after pytest's own ordering by fixture parameters
+    def pytest_collection_modifyitems(self, items):
+        rank = {g: i for i, g in enumerate(GROUP_ORDER)}
+        items.sort(key=lambda it: rank.get(_group(it), len(rank)))  # stable: a file's order stays
+
+
+def pytest_configure(config):
+    config.pluginmanager.register(_HeavyFirst(), "quadteam-heavy-first")

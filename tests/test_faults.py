@@ -32,7 +32,7 @@ TINY = [
 ENV = {
     **os.environ,
     "PYTHONPATH": str(ROOT),
-    "XLA_FLAGS": "--xla_cpu_enable_concurrency_optimized_scheduler=false",
+    "XLA_FLAGS": os.environ["XLA_FLAGS"],  # the suite's (conftest.py)
 }
 
 
@@ -149,7 +149,7 @@ def test_atomic_text_replaces_whole(tmp_path):
 
 def test_second_writer_is_refused_then_kill_and_resume_has_no_duplicate_rows(tmp_path):
     run_dir = tmp_path / "run"
-    proc = _start(*TINY, "--num_iterations", "100000", "--checkpoint_every", "40",
+    proc = _start(*TINY, "--num_iterations", "100000", "--checkpoint_every", "20",
                   "--run-dir", str(run_dir))  # fmt: skip
     try:
         _wait_for(lambda: (run_dir / "config.json").exists(), proc)
@@ -162,7 +162,8 @@ def test_second_writer_is_refused_then_kill_and_resume_has_no_duplicate_rows(tmp
                 train_cli.main(argv)
         assert (run_dir / "config.json").stat().st_mtime_ns == config_before  # untouched
         # Killed between checkpoints: metrics.jsonl holds rows past the latest one.
-        _wait_for(lambda: _checkpoints(run_dir) and max(_iterations(run_dir) or [0]) >= 45, proc)
+        # Past checkpoint 20, well before 40 (0.3 s at most from here).
+        _wait_for(lambda: _checkpoints(run_dir) and max(_iterations(run_dir) or [0]) >= 23, proc)
         time.sleep(random.Random(1).uniform(0, 0.3))
     finally:
         _sigkill(proc)

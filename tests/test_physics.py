@@ -48,8 +48,8 @@ def _trace(compiled, levels):
 
 
 @pytest.fixture(scope="module")
-def flat_pair():
-    return [Compiled(quadteam.make_env("straight", backend=b)) for b in ("mjx", "mujoco")]
+def flat_pair(flat_mjx):
+    return [flat_mjx, Compiled(quadteam.make_env("straight", backend="mujoco"))]
 
 
 def _assert_agree(a, b):

@@ -96,6 +96,18 @@ def _bounce(vz):
     return vz[i:].max() / -vz[i]
 
 
+@jax.jit
+def _drop_mjx(mx, d):
+    """300 MJX steps, the model an argument: both restitutions share one compile."""
+
+    def physics_step(d, _):
+        d = mjx.step(mx, d)
+        return d, d.qvel[2]
+
+    return jax.lax.scan(physics_step, d, None, length=300)
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("restitution", [0.2, 0.5])
 def test_restitution_of_a_dropped_sphere_under_mujoco_c_and_mjx(restitution):
     model = _drop_model(restitution)
@@ -105,14 +117,7 @@ def test_restitution_of_a_dropped_sphere_under_mujoco_c_and_mjx(restitution):
         mujoco.mj_step(model, data)
         vz_c.append(data.qvel[2])
     mx = mjx.put_model(model)
-
-    def physics_step(d, _):
-        d = mjx.step(mx, d)
-        return d, d.qvel[2]
-
-    _, vz_mjx = jax.jit(lambda d: jax.lax.scan(physics_step, d, None, length=300))(
-        mjx.make_data(mx)
-    )
+    _, vz_mjx = _drop_mjx(mx, mjx.make_data(mx))
     assert _bounce(vz_c) == pytest.approx(restitution, abs=0.05)
     assert _bounce(vz_mjx) == pytest.approx(restitution, abs=0.05)
     assert _bounce(vz_mjx) == pytest.approx(_bounce(vz_c), abs=0.01)

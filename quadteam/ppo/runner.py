@@ -734,6 +734,17 @@ def _train(
     mgr = checkpoint.manager(run_dir / CHECKPOINT_DIR, cfg.keep_checkpoints)
     try:
         state = trainer.init(jax.random.PRNGKey(cfg.seed))
+        # The iteration is compiled for a fresh state's layout whatever the
+        # run starts from: a restored state's device-committed arrays would
+        # lower to a program that differs in its input annotations, so a
+        # resume missed the persistent compilation cache a fresh run of the
+        # same config filled (under MJX on 2 busy cores: 83 s of compiling
+        # where the cache gives 26 s).
+        template = jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding,
+                                           weak_type=x.weak_type),
+            state,
+        )  # fmt: skip
         if resume:
             state = trainer.shard(checkpoint.restore(mgr, env, state))
         elif init_from is not None:
@@ -747,7 +758,7 @@ def _train(
             print(f"compiling the training iteration ({env.backend} physics; about 10-90 s "
                   "on a CPU)...", flush=True)  # fmt: skip
         t0 = time.perf_counter()
-        compiled = trainer.iteration.lower(state).compile()
+        compiled = trainer.iteration.lower(template).compile()
         compile_s = time.perf_counter() - t0
     except BaseException:
         mgr.close()  # an open manager left to the interpreter's exit dies in tracebacks

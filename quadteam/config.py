@@ -51,9 +51,13 @@ class CommandConfig:
     """Payload-frame y velocity (m/s)."""
     yaw_rate: tuple[float, float] = (0.0, 0.0)
     """Payload yaw rate (rad/s); the paper's curve motion uses -0.2."""
+    resample_s: float = 0.0
+    """A joystick: every ``resample_s`` seconds of an episode the command is
+    drawn again from the same ranges (0: once per episode, the paper's)."""
 
     def __post_init__(self):
-        validate(self, {f.name: ordered_pair() for f in dataclasses.fields(self)})
+        pairs = {f.name: ordered_pair() for f in dataclasses.fields(self) if f.name != "resample_s"}
+        validate(self, {**pairs, "resample_s": at_least(0.0)})
         for name, limit, unit in COMMAND_LIMITS:
             lo, hi = getattr(self, name)
             why = f"must lie within +-{limit} {unit} (what four such robots can walk)"

@@ -73,6 +73,8 @@ class TeamEnv:
         self.action_size = scene.NUM_JOINTS
         self.observation_size = observations.observation_size(sc.num_agents)
         self.dt = sc.control_dt
+        resample = config.command.resample_s
+        self._resample_steps = max(1, round(resample / self.dt)) if resample > 0 else 0
 
         # Terrain curriculum buffers: heights [L, V, nrow, ncol] in metres, and
         # the same as MuJoCo heightfield data (normalized by the elevation scale).
@@ -175,10 +177,7 @@ class TeamEnv:
         cfg = self.config
         rng, key_variant, key_cmd = jax.random.split(rng, 3)
         variant = jax.random.randint(key_variant, (), 0, cfg.terrain.variants)
-        lo, hi = np.array(
-            [cfg.command.forward_speed, cfg.command.lateral_speed, cfg.command.yaw_rate]
-        ).T
-        command = jax.random.uniform(key_cmd, (3,), minval=lo, maxval=hi)
+        command = self._draw_command(key_cmd)
         noise = cfg.reset_joint_noise
         if noise > 0:  # split only then: a run without noise keeps its random stream
             rng, key_noise = jax.random.split(rng)
@@ -218,7 +217,23 @@ class TeamEnv:
             "yaw_error_history": jp.zeros(h),
             "truncation": jp.zeros(()),
         }
+        if self._resample_steps:  # only then: the paper's scenarios keep their state's layout
+            info["commanded_distance"] = jp.zeros(())
         return data, info
+
+    def _draw_command(self, key: jax.Array) -> jax.Array:
+        """(forward, lateral, yaw rate), each uniform in its configured range."""
+        c = self.config.command
+        lo, hi = np.array([c.forward_speed, c.lateral_speed, c.yaw_rate]).T
+        return jax.random.uniform(key, (3,), minval=lo, maxval=hi)
+
+    def _joystick(self, info: dict) -> dict:
+        """Every ``resample_s`` seconds a new command (from the next step on),
+        as a joystick would give; the heading to track goes on from where it was."""
+        rng, key = jax.random.split(info["rng"])
+        due = (info["step"] > 0) & (info["step"] % self._resample_steps == 0)
+        command = jp.where(due, self._draw_command(key), info["command"])
+        return {**info, "rng": rng, "command": command}
 
     # --- step ---------------------------------------------------------------
 
@@ -226,6 +241,8 @@ class TeamEnv:
         """One control step: action ``[A, 12]`` in, the next state out."""
         cfg = self.config
         info = state.info
+        if self._resample_steps:
+            info = self._joystick(info)
         action = self._check_action(action)
         data = state.data.replace(ctrl=self._ctrl(state.data.ctrl, action))
         data = self.physics.step(data, info["level"], info["variant"])
@@ -244,6 +261,13 @@ class TeamEnv:
             "yaw_rate_history": targets.push_history(info["yaw_rate_history"], yaw_rate),
             "yaw_error_history": targets.push_history(info["yaw_error_history"], yaw_error),
         }
+        if self._resample_steps:  # the commanded path changes speed: integrate it
+            info["commanded_distance"] = (
+                info["commanded_distance"] + jp.linalg.norm(info["command"][:2]) * self.dt
+            )
+            commanded_distance = info["commanded_distance"]
+        else:
+            commanded_distance = jp.linalg.norm(info["command"][:2]) * info["step"] * self.dt
 
         tgt = self._targets(kin, info)
         terms = self._reward_terms(kin, info, tgt)
@@ -268,9 +292,7 @@ class TeamEnv:
                 # Progress of the episode so far; read where done = 1 it is the
                 # finished episode's (the adaptive curriculum's measure).
                 "episode/distance": jp.linalg.norm(kin.payload_pos[:2]),
-                "episode/commanded_distance": (
-                    jp.linalg.norm(info["command"][:2]) * info["step"] * self.dt
-                ),
+                "episode/commanded_distance": commanded_distance,
                 "terrain/level": info["level"].astype(jp.float32),
             }
         )
@@ -355,8 +377,13 @@ class TeamEnv:
 
         for _ in batch_shape:
             fill = jax.vmap(fill)
-        data = fill(**carried)
-        return State(data, tree["obs"], tree["reward"], tree["done"], tree["metrics"], tree["info"])
+        # Built under jit, like a step's output: eager broadcasts of the
+        # device-committed template are committed arrays, and jit keys its
+        # cache on that, so the first step after a restore would compile the
+        # step a second time (a minute or more under MJX on a CPU).
+        rest = {k: tree[k] for k in ("obs", "reward", "done", "metrics", "info")}
+        data, rest = jax.jit(lambda c, r: (fill(**c), r))(carried, rest)
+        return State(data, rest["obs"], rest["reward"], rest["done"], rest["metrics"], rest["info"])
 
     # --- what the step reads ------------------------------------------------
 

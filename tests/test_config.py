@@ -7,7 +7,7 @@ from quadteam.config import load_scenario, scenario_names
 
 
 def test_the_three_scenarios_exist():
-    assert {"straight", "curve", "terrain"} <= set(scenario_names())
+    assert {"straight", "curve", "terrain", "joystick"} <= set(scenario_names())
     assert load_scenario("curve").command.yaw_rate == (-0.2, -0.2)
     assert load_scenario("terrain").terrain.num_levels == 11  # zScale 0 .. 0.5
 
@@ -64,3 +64,20 @@ def test_mistyped_values_are_refused_naming_the_field(overrides, message):
 def test_ints_still_do_for_floats():
     cfg = load_scenario("straight", payload_mass=10, forward_speed=(1, 1))
     assert cfg.scene.payload_mass == 10 and cfg.command.forward_speed == (1.0, 1.0)
+
+
+def test_every_shipped_training_config_builds_its_scenario_and_trainer():
+    """train/configs/*.toml: each is read as the CLI reads it, and its scenario
+    (with its [env] values) and [train] table make valid configs."""
+    from quadteam.ppo.train import TrainConfig
+    from train import train as train_cli
+
+    names = sorted(p.stem for p in train_cli.CONFIG_DIR.glob("*.toml"))
+    assert {"cpu", "quick", "gpu", "curve", "terrain", "joystick"} <= set(names)
+    for name in names:
+        tree = train_cli._read_config(name)
+        scenario = load_scenario(tree.get("scenario", "straight"), **tree.get("env", {}))
+        train = {k: v for k, v in tree.get("train", {}).items() if k != "policy"}
+        TrainConfig(**train)
+        if name == "joystick":
+            assert scenario.command.resample_s == 2.0 and scenario.command.yaw_rate == (-0.3, 0.3)

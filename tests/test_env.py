@@ -192,33 +192,33 @@ def test_adaptive_curriculum_moves_levels_at_reset(rough, batch):
     np.testing.assert_array_equal(rough.env._level_after(state), batch.info["next_level"])
 
 
-def test_flat_scenario_stands_on_a_plane_and_agrees_with_mujoco_c(rough_mjx):
+def test_flat_scenario_stands_on_a_plane_and_agrees_with_mujoco_c(flat_mjx, rough_mjx):
     """Flat scenarios get a plane (fewer contact slots than a heightfield).
 
     Same tolerance as on the heightfield: 50 control steps of a swinging gait
-    under MJX and MuJoCo C, trunks and payload within 2 cm.
+    under MJX and MuJoCo C, trunks and payload within 2 cm.  (A batch of two,
+    the shape test_physics compiles the flat step for; the first is checked.)
     """
-    env = quadteam.make_env("straight", backend="mjx")
+    env = flat_mjx.env
     assert env.flat and env.model_at(jp.int32(0), jp.int32(1)) is env.mjx_model
     assert env.mj_model.geom_type[env.index.terrain_geom] == mujoco.mjtGeom.mjGEOM_PLANE
     assert env.mj_model.nhfield == 0 and env.index.hfield == -1
     assert env._data0.ncon < rough_mjx.env._data0.ncon
 
-    state = jax.jit(env.reset)(jax.random.PRNGKey(3))
-    step = jax.jit(env.step)
-    data = mujoco_data_like(env, state)
+    state = flat_mjx.reset(jax.random.split(jax.random.PRNGKey(3), 2), jp.zeros(2, jp.int32))
+    data = mujoco_data_like(env, jax.tree.map(lambda x: x[0], state))
     idx = env.index
     for t in range(50):
         a = _wiggle(t)
-        state = step(state, jp.asarray(a, jp.float32))
+        state = flat_mjx.step(state, jp.asarray(np.broadcast_to(a, (2, 4, 12)), jp.float32))
         data.ctrl[idx.actuators.ravel()] = (scene.STANDING_POSE + 0.5 * a).ravel()
         for _ in range(env.config.scene.n_substeps):
             mujoco.mj_step(env.mj_model, data)
         if t == 0:
-            np.testing.assert_allclose(state.obs[:, 0], scene.STANDING_HEIGHT, atol=0.02)
-    assert bool(jp.all(jp.isfinite(state.obs))) and float(state.done) == 0.0
+            np.testing.assert_allclose(state.obs[0, :, 0], scene.STANDING_HEIGHT, atol=0.02)
+    assert bool(jp.all(jp.isfinite(state.obs))) and float(state.done[0]) == 0.0
     bodies = np.concatenate([idx.root_qpos[:, :3].ravel(), idx.payload_qpos[:3]])
-    assert np.abs(np.asarray(state.data.qpos)[bodies] - data.qpos[bodies]).max() < 0.02
+    assert np.abs(np.asarray(state.data.qpos[0])[bodies] - data.qpos[bodies]).max() < 0.02
 
 
 @pytest.mark.parametrize(
@@ -308,3 +308,31 @@ def test_agent_yaw_error_reads_each_agents_heading_from_the_payloads(rough_c):
     np.testing.assert_allclose(got, [30.0, 120.0, 130.0, 30.0], atol=1e-3)
     # Batched like the rollout's [N, nq].
     assert agent_yaw_error(jp.stack([jp.asarray(qpos)] * 3), idx).shape == (3, idx.num_agents)
+
+
+def test_joystick_draws_a_new_command_every_resample_s_and_integrates_the_path():
+    """The joystick scenario: the command is drawn again every 2 s (200 control
+    steps) within its ranges, from the next step on; the commanded distance
+    (the adaptive curriculum's measure) follows the changing speed.  The
+    paper's scenarios draw once per episode and keep their state's layout."""
+    env = quadteam.make_env("joystick", backend="mujoco")
+    assert env.config.command.resample_s == 2.0 and env._resample_steps == 200
+    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 2), jp.zeros(2, jp.int32))
+    commands, distance = [np.asarray(state.info["command"])], 0.0
+    for _ in range(201):
+        state = step(state, jp.zeros((2, 4, 12)))
+        commands.append(np.asarray(state.info["command"]))
+        distance = distance + np.linalg.norm(commands[-1][:, :2], axis=-1) * env.dt
+        if len(commands) <= 200:  # the first command's whole span
+            np.testing.assert_array_equal(commands[-1], commands[0])
+    assert not np.allclose(commands[201], commands[0], atol=1e-3)  # a new draw at step 201
+    for c in (commands[0], commands[201]):
+        assert np.all((c[:, 0] >= 0.3) & (c[:, 0] <= 1.3)) and np.all(np.abs(c[:, 2]) <= 0.3)
+        np.testing.assert_array_equal(c[:, 1], 0.0)
+    np.testing.assert_allclose(state.metrics["episode/commanded_distance"], distance, rtol=1e-5)
+    plain = quadteam.make_env("straight", backend="mujoco")
+    assert plain._resample_steps == 0
+    assert "commanded_distance" not in plain.reset(jax.random.PRNGKey(0)).info
+    with pytest.raises(ValueError, match="resample_s"):
+        quadteam.make_env("joystick", **{"command.resample_s": -1.0})

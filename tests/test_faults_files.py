@@ -353,7 +353,8 @@ def test_a_config_file_can_chain_runs_with_init_from_and_run_dir(finished, tmp_p
     record = json.loads((target / runner.INIT_FILE).read_text())
     assert record["source_iteration"] == 2
     assert record["critic"] == str(finished / "checkpoints" / "2")
-    for name in ("curve", "terrain"):  # the shipped chains name the straight recipe's run
+    # The shipped chains name the straight recipe's run.
+    for name in ("curve", "terrain", "joystick"):
         text = (Path(train_cli.CONFIG_DIR) / f"{name}.toml").read_text()
         assert 'init_from = "runs/recipe-straight"' in text
     assert (

@@ -100,6 +100,72 @@ class TargetConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class PushConfig:
+    """Velocity kicks (legged_gym's ``push_robots``; off in the paper's scenarios).
+
+    Every ``every_s`` seconds of an episode the payload's and each robot
+    base's horizontal velocity jump by the given speed, each in its own
+    random direction: the same kick under MJX and MuJoCo C, written into the
+    state's velocities before the physics step.
+    """
+
+    payload_speed: float = 0.0
+    """Horizontal kick on the payload (m/s); 0: none."""
+    robot_speed: float = 0.0
+    """Horizontal kick on each robot's base (m/s); 0: none."""
+    every_s: float = 3.0
+    """Seconds between kicks (the first at ``every_s``)."""
+
+    def __post_init__(self):
+        speed = between(0.0, 2.0)
+        validate(self, {"payload_speed": speed, "robot_speed": speed, "every_s": POSITIVE})
+
+    @property
+    def on(self) -> bool:
+        return self.payload_speed > 0 or self.robot_speed > 0
+
+
+@dataclasses.dataclass(frozen=True)
+class ObsNoiseConfig:
+    """Sensor noise: a uniform draw in +-value added to each observation block
+    at every step (legged_gym's ``noise_scales``; 0 everywhere in the paper's
+    scenarios).  SI units of the block."""
+
+    joint_pos: float = 0.0
+    """Joint angles (rad)."""
+    joint_vel: float = 0.0
+    """Joint velocities (rad/s)."""
+    base_euler: float = 0.0
+    """Each trunk's roll, pitch, yaw (rad)."""
+    base_angvel: float = 0.0
+    """Each trunk's angular velocity (rad/s)."""
+    base_vel: float = 0.0
+    """Each trunk's linear velocity in its own frame (m/s)."""
+    payload: float = 0.0
+    """Every payload reading: position (m), angles (rad), velocities (m/s, rad/s)."""
+
+    def __post_init__(self):
+        validate(self, {f.name: between(0.0, 10.0) for f in dataclasses.fields(self)})
+
+    @property
+    def on(self) -> bool:
+        return any(getattr(self, f.name) > 0 for f in dataclasses.fields(self))
+
+    def scaled(self, scale: float) -> ObsNoiseConfig:
+        return dataclasses.replace(
+            self, **{f.name: scale * getattr(self, f.name) for f in dataclasses.fields(self)}
+        )
+
+
+# The sensor noise an evaluation's ``obs_noise_scale`` multiplies: legged_gym's
+# ``noise_scales`` (dof_pos 0.01, dof_vel 1.5, ang_vel 0.2, gravity 0.05,
+# lin_vel 0.1), with 0.02 on the payload's readings.
+REFERENCE_OBS_NOISE = ObsNoiseConfig(
+    joint_pos=0.01, joint_vel=1.5, base_euler=0.05, base_angvel=0.2, base_vel=0.1, payload=0.02
+)
+
+
+@dataclasses.dataclass(frozen=True)
 class TerminationConfig:
     """When an episode ends early (a fall or a dropped payload)."""
 
@@ -137,6 +203,8 @@ class ScenarioConfig:
     sharpness: Sharpness = Sharpness()
     terrain: TerrainConfig = TerrainConfig()
     termination: TerminationConfig = TerminationConfig()
+    push: PushConfig = PushConfig()
+    obs_noise: ObsNoiseConfig = ObsNoiseConfig()
     episode_length: int = 400
     """Control steps per episode before truncation (Section IV-A: 400)."""
     action_scale: float = 0.5

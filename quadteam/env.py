@@ -28,6 +28,7 @@ computed from it goes through the pure functions of
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import jax
@@ -75,6 +76,8 @@ class TeamEnv:
         self.dt = sc.control_dt
         resample = config.command.resample_s
         self._resample_steps = max(1, round(resample / self.dt)) if resample > 0 else 0
+        self._push_steps = max(1, round(config.push.every_s / self.dt))
+        self._obs_noise_scale = observations.noise_scales(config.obs_noise)
 
         # Terrain curriculum buffers: heights [L, V, nrow, ncol] in metres, and
         # the same as MuJoCo heightfield data (normalized by the elevation scale).
@@ -227,6 +230,19 @@ class TeamEnv:
         lo, hi = np.array([c.forward_speed, c.lateral_speed, c.yaw_rate]).T
         return jax.random.uniform(key, (3,), minval=lo, maxval=hi)
 
+    def _push(self, data, info: dict):
+        """Every ``push.every_s`` seconds: a horizontal velocity kick of the
+        configured speed on the payload and on each robot's base, each in its
+        own random direction (written into ``qvel``, so both backends see it)."""
+        push, idx = self.config.push, self.index
+        rng, key = jax.random.split(info["rng"])
+        due = (info["step"] > 0) & (info["step"] % self._push_steps == 0)
+        angle = jax.random.uniform(key, (self.num_agents + 1,), maxval=2 * jp.pi)
+        kick = jp.stack([jp.cos(angle), jp.sin(angle)], axis=-1) * due  # [A + 1, 2]
+        qvel = data.qvel.at[idx.payload_qvel[:2]].add(push.payload_speed * kick[0])
+        qvel = qvel.at[idx.root_qvel[:, :2]].add(push.robot_speed * kick[1:])
+        return data.replace(qvel=qvel), {**info, "rng": rng}
+
     def _joystick(self, info: dict) -> dict:
         """Every ``resample_s`` seconds a new command (from the next step on),
         as a joystick would give; the heading to track goes on from where it was."""
@@ -245,6 +261,8 @@ class TeamEnv:
             info = self._joystick(info)
         action = self._check_action(action)
         data = state.data.replace(ctrl=self._ctrl(state.data.ctrl, action))
+        if cfg.push.on:
+            data, info = self._push(data, info)
         data = self.physics.step(data, info["level"], info["variant"])
         finite = jp.all(jp.isfinite(data.qpos)) & jp.all(jp.isfinite(data.qvel))
 
@@ -482,6 +500,12 @@ class TeamEnv:
             v=kin.payload_vel,
             omega=kin.payload_angvel,
         )
+        if self.config.obs_noise.on:  # one draw per sensor, the same in every agent's row
+            agent_scale, payload_scale = self._obs_noise_scale
+            key_a, key_p = jax.random.split(jax.random.fold_in(info["rng"], info["step"]))
+            draw = functools.partial(jax.random.uniform, minval=-1.0, maxval=1.0)
+            blocks = blocks + agent_scale * draw(key_a, blocks.shape)
+            payload = payload + payload_scale * draw(key_p, payload.shape)
         return observations.assemble(blocks, payload)
 
 

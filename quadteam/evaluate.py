@@ -23,7 +23,12 @@ import mujoco
 import numpy as np
 
 from quadteam import metrics, physics, rewards, spatial
-from quadteam.config import COMMAND_LIMITS, load_scenario, override_scenario
+from quadteam.config import (
+    COMMAND_LIMITS,
+    REFERENCE_OBS_NOISE,
+    load_scenario,
+    override_scenario,
+)
 from quadteam.env import TeamEnv
 from quadteam.fileio import atomic_path, atomic_savez_compressed, atomic_write_text
 from quadteam.ppo import runner
@@ -66,7 +71,22 @@ class EvalConfig:
     episodes of a deterministic policy differ; 0 repeats one episode on flat
     ground."""
 
+    push_speed: float = 0.0
+    """A horizontal kick of this speed (m/s) on the payload every
+    ``push_every_s`` seconds, a random direction each (0: none; see
+    :class:`quadteam.config.PushConfig`)."""
+    push_every_s: float = 3.0
+    obs_noise_scale: float = 0.0
+    """Sensor noise: this multiple of the reference noise
+    (:data:`quadteam.config.REFERENCE_OBS_NOISE`; 0: exact readings)."""
+
     def __post_init__(self):
+        if not 0 <= self.push_speed <= 2.0:
+            raise ValueError(f"push_speed={self.push_speed} must lie in [0, 2] m/s")
+        if not self.push_every_s > 0:
+            raise ValueError(f"push_every_s={self.push_every_s} must be positive")
+        if not 0 <= self.obs_noise_scale <= 10:
+            raise ValueError(f"obs_noise_scale={self.obs_noise_scale} must lie in [0, 10]")
         if self.terrain_seed is not None and self.terrain_seed < 0:
             raise ValueError(f"terrain_seed={self.terrain_seed} must be >= 0")
         if not 0 <= self.joint_noise <= 0.5:
@@ -110,6 +130,11 @@ def eval_env(run_dir: Path, ec: EvalConfig) -> TeamEnv:
     overrides["reset_joint_noise"] = ec.joint_noise
     if ec.terrain_seed is not None:
         overrides["terrain.seed"] = ec.terrain_seed
+    # Perturbations are the evaluation's own: off unless named, whatever the run trained with.
+    overrides.update({"push.payload_speed": ec.push_speed, "push.robot_speed": 0.0,
+                      "push.every_s": ec.push_every_s})  # fmt: skip
+    noise = REFERENCE_OBS_NOISE.scaled(ec.obs_noise_scale)
+    overrides.update({f"obs_noise.{k}": v for k, v in dataclasses.asdict(noise).items()})
     return TeamEnv(override_scenario(base, **overrides))
 
 
@@ -165,6 +190,9 @@ def evaluate(
         "level": env.config.terrain.initial_level,
         "terrain_seed": env.config.terrain.seed,
         "joint_noise": ec.joint_noise,
+        "push_speed": ec.push_speed,
+        "push_every_s": ec.push_every_s,
+        "obs_noise_scale": ec.obs_noise_scale,
         "episodes": ec.episodes,
         "falls": int(np.sum(~survived)),
         # What the count says about the rate: 0 in 16 still allows 21 %.
@@ -371,6 +399,8 @@ def _tag(s: dict) -> str:
         f"{'' if s['deterministic'] else '_stochastic'}"
         f"{'_j{:g}'.format(s['joint_noise']) if s.get('joint_noise') else ''}"
         f"{'_t{}'.format(s['terrain_seed']) if s.get('terrain_seed') else ''}"
+        f"{'_p{:g}e{:g}'.format(s['push_speed'], s['push_every_s']) if s.get('push_speed') else ''}"
+        f"{'_o{:g}'.format(s['obs_noise_scale']) if s.get('obs_noise_scale') else ''}"
         f"_n{s['episodes']}_s{s['seed']}"
     )
 

@@ -111,6 +111,23 @@ def payload_block(**fields: jp.ndarray) -> jp.ndarray:
     return jp.concatenate([fields[name] for name, _ in PAYLOAD_LAYOUT])
 
 
+# Which observation fields each ObsNoiseConfig value perturbs.
+NOISE_FIELDS = {
+    "joint_pos": ("q",), "joint_vel": ("qd",), "base_euler": ("theta",),
+    "base_angvel": ("omega",), "base_vel": ("v",),
+}  # fmt: skip
+
+
+def noise_scales(noise) -> tuple[np.ndarray, np.ndarray]:
+    """Half-widths of the uniform sensor noise (:class:`quadteam.config.ObsNoiseConfig`)
+    for one agent block ``[46]`` and the payload block ``[12]``."""
+    agent = np.zeros(AGENT_SIZE, np.float32)
+    for key, names in NOISE_FIELDS.items():
+        for name in names:
+            agent[AGENT_SLICES[name]] = getattr(noise, key)
+    return agent, np.full(PAYLOAD_SIZE, noise.payload, np.float32)
+
+
 def cyclic_order(num_agents: int) -> np.ndarray:
     """``[A, A]``: row i lists agents i, i+1, ... (mod A)."""
     a = np.arange(num_agents)

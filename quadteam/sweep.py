@@ -22,7 +22,7 @@ from quadteam.fileio import atomic_write_text
 
 COLUMNS = (
     "scenario", "backend", "trained_backend", "deterministic", "payload_mass", "forward_speed",
-    "yaw_rate", "zscale", "joint_noise",
+    "yaw_rate", "zscale", "joint_noise", "push_speed", "obs_noise_scale",
     "episodes", "falls", "payload_drops", "mean_forward_speed", "mean_yaw_rate",
     "speed_settling_time", "speed_settled", "speed_rms_error", "speed_std",
     "yaw_rate_settling_time", "yaw_rate_settled", "yaw_rate_rms_error", "joint_jerk",
@@ -49,6 +49,11 @@ class SweepConfig:
     """Act with the policy's mean (False: sample its noise)."""
     joint_noise: float = EvalConfig.joint_noise
     """Joint-angle noise at each episode's start (rad; :class:`EvalConfig`)."""
+    push_speed: float = EvalConfig.push_speed
+    """Payload kicks (m/s) every ``push_every_s`` (:class:`EvalConfig`)."""
+    push_every_s: float = EvalConfig.push_every_s
+    obs_noise_scale: float = EvalConfig.obs_noise_scale
+    """Sensor noise, a multiple of the reference (:class:`EvalConfig`)."""
     name: str = "sweep"
     """File stem of the table under ``run_dir/sweep/``."""
 
@@ -77,6 +82,8 @@ def row(summary: dict) -> dict:
         "yaw_rate": summary["command"]["yaw_rate"],
         "zscale": summary["zscale"],
         "joint_noise": summary.get("joint_noise", 0.0),  # older summaries had none
+        "push_speed": summary.get("push_speed", 0.0),
+        "obs_noise_scale": summary.get("obs_noise_scale", 0.0),
         "episodes": summary["episodes"],
         "falls": summary["falls"],
         "payload_drops": summary["events"].get("event/payload_drop", 0),
@@ -110,6 +117,9 @@ def sweep(run_dir: Path, sc: SweepConfig, progress=print, out: Path | None = Non
             backend=sc.backend,
             deterministic=sc.deterministic,
             joint_noise=sc.joint_noise,
+            push_speed=sc.push_speed,
+            push_every_s=sc.push_every_s,
+            obs_noise_scale=sc.obs_noise_scale,
         )  # fmt: skip
         for mass, speed, yaw in cells
     ]

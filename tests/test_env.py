@@ -336,3 +336,63 @@ def test_joystick_draws_a_new_command_every_resample_s_and_integrates_the_path()
     assert "commanded_distance" not in plain.reset(jax.random.PRNGKey(0)).info
     with pytest.raises(ValueError, match="resample_s"):
         quadteam.make_env("joystick", **{"command.resample_s": -1.0})
+
+
+def test_pushes_kick_the_payload_and_the_robots_every_every_s():
+    """push.payload_speed / robot_speed: every every_s seconds a horizontal
+    kick of that speed, each body its own direction; nothing before it."""
+    kw = {"push.payload_speed": 0.3, "push.robot_speed": 0.4, "push.every_s": 0.05}
+    plain = quadteam.make_env("straight", backend="mujoco")
+    pushed = quadteam.make_env("straight", backend="mujoco", **kw)
+    assert pushed._push_steps == 5
+    keys = jax.random.split(jax.random.PRNGKey(1), 2)
+    a = jax.jit(jax.vmap(plain.reset))(keys)
+    b = jax.jit(jax.vmap(pushed.reset))(keys)
+    step_a, step_b = jax.jit(jax.vmap(plain.step)), jax.jit(jax.vmap(pushed.step))
+    idx, zero = plain.index, jp.zeros((2, 4, 12))
+    for t in range(6):  # the kick comes at the start of the sixth step (5 done)
+        if t == 5:
+            before_a, before_b = np.asarray(a.data.qvel), np.asarray(b.data.qvel)
+            np.testing.assert_array_equal(before_a, before_b)  # identical until the kick
+        a, b = step_a(a, zero), step_b(b, zero)
+    dv = np.asarray(b.data.qvel) - np.asarray(a.data.qvel)
+    payload = np.linalg.norm(dv[:, idx.payload_qvel[:2]], axis=-1)  # [2]
+    robots = np.linalg.norm(dv[:, idx.root_qvel[:, :2]], axis=-1)  # [2, 4]
+    # One control step (10 ms) of friction after the kick takes a little off.
+    assert np.all((payload > 0.15) & (payload < 0.31)), payload
+    assert np.all((robots > 0.2) & (robots < 0.41)), robots
+    directions = dv[0, idx.root_qvel[:, :2]] / robots[0][:, None]
+    assert np.abs(directions[0] - directions[1]).max() > 0.1  # each robot its own direction
+    with pytest.raises(ValueError, match="push.every_s"):
+        quadteam.make_env("straight", **{"push.every_s": 0.0})
+    with pytest.raises(ValueError, match="push.payload_speed"):
+        quadteam.make_env("straight", **{"push.payload_speed": -0.1})
+
+
+def test_sensor_noise_perturbs_only_its_blocks_the_same_in_every_row():
+    """obs_noise.joint_pos: joint angles read within +-0.02 rad of the truth,
+    one draw per sensor (agent i's reading is the same in every agent's row),
+    redrawn each step; other fields untouched."""
+    plain = quadteam.make_env("straight", backend="mujoco")
+    noisy = quadteam.make_env("straight", backend="mujoco", **{"obs_noise.joint_pos": 0.02})
+    key = jax.random.PRNGKey(2)
+    a, b = jax.jit(plain.reset)(key), jax.jit(noisy.reset)(key)
+    a1 = jax.jit(plain.step)(a, jp.zeros((4, 12)))
+    b1 = jax.jit(noisy.step)(b, jp.zeros((4, 12)))
+    np.testing.assert_array_equal(a1.data.qpos, b1.data.qpos)  # the physics is the same
+    for clean, seen in ((a.obs, b.obs), (a1.obs, b1.obs)):
+        diff = np.asarray(seen - clean)
+        q = observations.AGENT_SLICES["q"]
+        for agent in range(4):
+            rows = [diff[r, observations.agent_index(4, r, agent, "q")] for r in range(4)]
+            for r in rows[1:]:
+                np.testing.assert_allclose(r, rows[0], atol=1e-6)
+        per_agent = diff[:, : 4 * observations.AGENT_SIZE].reshape(4, 4, -1)
+        assert np.abs(per_agent[..., q]).max() <= 0.02 + 1e-6
+        assert np.abs(per_agent[..., q]).max() > 0.01
+        mask = np.ones(observations.AGENT_SIZE, bool)
+        mask[q] = False
+        assert np.abs(per_agent[..., mask]).max() < 1e-6
+        assert np.abs(diff[:, 4 * observations.AGENT_SIZE :]).max() < 1e-6  # payload block
+    first = np.asarray(b.obs - a.obs)[0, q]
+    assert not np.allclose(first, np.asarray(b1.obs - a1.obs)[0, q])  # a new draw each step

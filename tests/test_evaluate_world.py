@@ -55,3 +55,35 @@ def test_another_terrain_seed_draws_terrain_the_policy_never_saw(terrain_run):
     assert outside_training(summary, trained) == ["terrain drawn from seed 7, trained on seed 0's"]
     with pytest.raises(ValueError, match="terrain_seed=-1"):
         EvalConfig(terrain_seed=-1)
+
+
+def test_perturbations_are_the_evaluations_own_and_named_in_the_file(terrain_run):
+    """Pushes and sensor noise: off unless the evaluation names them (even for
+    a run trained with them), then in its world, its summary's name and the CLI."""
+    from quadteam.config import REFERENCE_OBS_NOISE
+    from quadteam.evaluate import _tag
+    from train import evaluate as evaluate_cli
+
+    tree = json.loads((terrain_run / "config.json").read_text())
+    tree["scenario"]["push"] = {"payload_speed": 0.5, "robot_speed": 0.2, "every_s": 2.0}
+    (terrain_run / "config.json").write_text(json.dumps(tree))
+    plain = eval_env(terrain_run, EvalConfig())
+    assert not plain.config.push.on and not plain.config.obs_noise.on
+    ec = EvalConfig(push_speed=0.3, push_every_s=3.0, obs_noise_scale=2.0)
+    env = eval_env(terrain_run, ec)
+    assert (env.config.push.payload_speed, env.config.push.robot_speed) == (0.3, 0.0)
+    assert env.config.obs_noise.joint_vel == pytest.approx(2 * REFERENCE_OBS_NOISE.joint_vel)
+    summary = {"scenario": "terrain", "payload_mass": 8.0, "zscale": 0.5, "backend": "mujoco",
+               "deterministic": True, "episodes": 16, "seed": 0, "joint_noise": 0.05,
+               "command": {"forward_speed": 0.75, "yaw_rate": 0.0},
+               "push_speed": 0.3, "push_every_s": 3.0, "obs_noise_scale": 2.0}  # fmt: skip
+    assert "_p0.3e3_o2_" in _tag(summary)
+    args = evaluate_cli.build_parser().parse_args(
+        ["run", "--push-speed", "0.3", "--push-every", "2", "--obs-noise", "1"]
+    )
+    fields = evaluate_cli.rollout_fields(args)
+    assert (fields["push_speed"], fields["push_every_s"], fields["obs_noise_scale"]) == (0.3, 2, 1)
+    for bad, message in (({"push_speed": -1}, "push_speed"), ({"push_every_s": 0}, "push_every_s"),
+                         ({"obs_noise_scale": -0.5}, "obs_noise_scale")):  # fmt: skip
+        with pytest.raises(ValueError, match=message):
+            EvalConfig(**bad)

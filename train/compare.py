@@ -16,7 +16,7 @@ from pathlib import Path
 
 from quadteam import compare, results
 from quadteam.evaluate import EvalConfig
-from train.evaluate import add_rollout_args
+from train.evaluate import add_rollout_args, rollout_fields
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,8 +37,7 @@ def main(argv: list[str] | None = None) -> tuple[list[dict], dict]:
     try:
         ec = EvalConfig(
             scenario=args.scenario, payload_mass=args.payload_mass, forward_speed=args.speed,
-            episodes=args.episodes, seed=args.seed, backend=args.backend,
-            deterministic=not args.stochastic, joint_noise=args.joint_noise,
+            **rollout_fields(args),
         )  # fmt: skip
         rows, summary = compare.compare(args.run_dirs, ec, args.out)
     except (ValueError, FileNotFoundError) as e:

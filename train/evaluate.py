@@ -40,6 +40,25 @@ def add_rollout_args(p: argparse.ArgumentParser) -> None:
         help="joint-angle noise at each episode's start, so that a deterministic "
         "policy's episodes differ (default %(default)s; 0: one episode repeated)",
     )  # fmt: skip
+    p.add_argument(
+        "--push-speed", type=float, default=0.0, metavar="M_PER_S",
+        help="kick the payload horizontally by this speed every --push-every seconds (default 0)",
+    )  # fmt: skip
+    p.add_argument("--push-every", type=float, default=3.0, metavar="S")
+    p.add_argument(
+        "--obs-noise", type=float, default=0.0, metavar="SCALE",
+        help="sensor noise, this multiple of legged_gym's noise scales (default 0: exact)",
+    )  # fmt: skip
+
+
+def rollout_fields(args) -> dict:
+    """The :class:`EvalConfig` fields :func:`add_rollout_args` sets, by name."""
+    return {
+        "episodes": args.episodes, "seed": args.seed, "backend": args.backend,
+        "deterministic": not args.stochastic, "joint_noise": args.joint_noise,
+        "push_speed": args.push_speed, "push_every_s": args.push_every,
+        "obs_noise_scale": args.obs_noise,
+    }  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -72,9 +91,8 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         ec = EvalConfig(
             scenario=args.scenario, payload_mass=args.payload_mass, forward_speed=args.speed,
-            yaw_rate=args.yaw_rate, level=args.level, episodes=args.episodes, seed=args.seed,
-            backend=args.backend, deterministic=not args.stochastic, joint_noise=args.joint_noise,
-            terrain_seed=args.terrain_seed,
+            yaw_rate=args.yaw_rate, level=args.level, terrain_seed=args.terrain_seed,
+            **rollout_fields(args),
         )  # fmt: skip
         print(f"evaluating {args.run_dir}: {ec.episodes} episodes "
               f"({'mean' if ec.deterministic else 'stochastic'} policy, "

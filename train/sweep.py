@@ -51,7 +51,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             yaw_rates=tuple(args.yaw_rates) if args.yaw_rates else (None,),
             scenario=args.scenario, level=args.level, episodes=args.episodes, seed=args.seed,
             backend=args.backend, name=args.name, deterministic=not args.stochastic,
-            joint_noise=args.joint_noise,
+            joint_noise=args.joint_noise, push_speed=args.push_speed,
+            push_every_s=args.push_every, obs_noise_scale=args.obs_noise,
         )  # fmt: skip
         rows = sweep(args.run_dir, sc, out=args.out)
     except (ValueError, FileNotFoundError) as e:

@@ -87,3 +87,33 @@ def test_perturbations_are_the_evaluations_own_and_named_in_the_file(terrain_run
                          ({"obs_noise_scale": -0.5}, "obs_noise_scale")):  # fmt: skip
         with pytest.raises(ValueError, match=message):
             EvalConfig(**bad)
+
+
+def test_a_run_with_another_payload_size_and_terrain_seed_is_evaluated_in_that_world(
+    terrain_run,
+):
+    """Issue: an evaluation of a run trained with a non-default payload size and
+    terrain seed builds exactly the run's world (scene and terrain), whatever
+    the scenario file says."""
+    tree = json.loads((terrain_run / "config.json").read_text())
+    tree["scenario"]["scene"]["payload_size"] = [3.0, 2.0, 0.2]
+    tree["scenario"]["terrain"]["seed"] = 5
+    (terrain_run / "config.json").write_text(json.dumps(tree))
+    trained, _ = runner.load_config(terrain_run)
+    env = eval_env(terrain_run, EvalConfig())
+    assert env.config.scene.payload_size == (3.0, 2.0, 0.2)
+    assert env.config.terrain.seed == 5
+    # Everything but what an evaluation sets itself is the run's own.
+    own_fields = ("command", "terrain", "push", "obs_noise", "reset_joint_noise", "backend")
+    mine = {k: v for k, v in vars(env.config).items() if k not in own_fields}
+    theirs = {k: v for k, v in vars(trained).items() if k not in own_fields}
+    assert mine == theirs and set(mine) >= {"scene", "targets", "weights", "termination"}
+    assert env.config.terrain.zscale_max == trained.terrain.zscale_max
+    payload = env.mj_model.geom("payload")
+    np.testing.assert_allclose(2 * payload.size, [3.0, 2.0, 0.2])
+    top = env.config.terrain.num_levels - 1
+    own = eval_env(terrain_run, EvalConfig(terrain_seed=5))
+    np.testing.assert_array_equal(
+        np.asarray(env.heights_at(np.int32(top), np.int32(0))),
+        np.asarray(own.heights_at(np.int32(top), np.int32(0))),
+    )

@@ -115,13 +115,17 @@ class MjxPhysics:
 class MujocoPhysics:
     """MuJoCo C on a persistent thread pool, reached from JAX by ``pure_callback``.
 
-    One compiled ``MjModel`` per terrain ``(level, variant)`` (a plane: one
-    for all).  Each call splits the batch into one contiguous chunk per
-    thread; a thread loads an environment's carried fields into its own
-    scratch ``MjData``, steps it ``n_substeps`` times and writes the result
-    back.  ``timing`` accumulates the seconds spent in the callback
-    (``seconds``) and, of them, on the pool (``pool_seconds``; the rest is
-    copying arrays in and out).
+    The terrain bank (every ``(level, variant)`` heightfield) is held once,
+    as arrays; each thread owns one ``MjModel`` and loads into it the
+    heightfield of the environment it steps next, visiting its environments
+    grouped by terrain so that a terrain is loaded once per chunk (a plane:
+    one shared model, nothing to load).  The bank can then hold hundreds of
+    terrains per level at the memory of their heights alone.  Each call
+    splits the batch into one contiguous chunk per thread; a thread loads an
+    environment's carried fields into its own scratch ``MjData``, steps it
+    ``n_substeps`` times and writes the result back.  ``timing`` accumulates
+    the seconds spent in the callback (``seconds``) and, of them, on the pool
+    (``pool_seconds``; the rest is copying arrays in and out).
     """
 
     name = "mujoco"
@@ -137,12 +141,12 @@ class MujocoPhysics:
         self.threads = threads or cpu_threads()
         self._flat = hfield_data is None
         if self._flat:
-            self._models = [[mj_model]]  # a plane: every level is the same ground
+            self._bank = None
+            self._thread_models = [mj_model] * self.threads  # read only: one model serves all
         else:
-            self._models = [
-                [_with_hfield(mj_model, data) for data in per_level]
-                for per_level in np.asarray(hfield_data)
-            ]
+            self._bank = np.asarray(hfield_data, np.float32)  # [L, V, nrow * ncol]
+            self._thread_models = [copy.deepcopy(mj_model) for _ in range(self.threads)]
+        self._loaded: list[tuple[int, int] | None] = [None] * self.threads
         m = mj_model
         self.sizes = {
             "qpos": m.nq, "qvel": m.nv, "act": m.na, "ctrl": m.nu,
@@ -198,9 +202,16 @@ class MujocoPhysics:
         chunks = [c for c in np.array_split(np.arange(n), self.threads) if c.size]
 
         def work(k: int) -> None:
-            d = self._scratch[k]  # one scratch MjData per chunk: no two threads share one
-            for i in chunks[k]:
-                self._step_one(d, self._models[level[i]][variant[i]], i, state, time_, out)
+            d = self._scratch[k]  # one scratch MjData and MjModel per chunk and thread
+            m = self._thread_models[k]
+            chunk = chunks[k]
+            if not self._flat:  # each terrain loaded once per chunk
+                chunk = chunk[np.lexsort((variant[chunk], level[chunk]))]
+            for i in chunk:
+                if not self._flat and self._loaded[k] != (level[i], variant[i]):
+                    m.hfield_data[:] = self._bank[level[i], variant[i]].reshape(-1)
+                    self._loaded[k] = (level[i], variant[i])
+                self._step_one(d, m, i, state, time_, out)
 
         t_pool = time.perf_counter()
         list(self._pool.map(work, range(len(chunks))))
@@ -236,13 +247,6 @@ class MujocoPhysics:
 
     def close(self) -> None:
         self._pool.shutdown(wait=True)
-
-
-def _with_hfield(model: mujoco.MjModel, data: np.ndarray) -> mujoco.MjModel:
-    """A copy of ``model`` whose heightfield holds ``data`` (normalized heights)."""
-    m = copy.deepcopy(model)
-    m.hfield_data[:] = data
-    return m
 
 
 def make_physics(

@@ -142,3 +142,37 @@ def test_mujoco_c_uses_every_core_and_counts_its_time(rough_c):
     rough_c.step(batch, jp.zeros((5, 4, 12)))
     assert p.timing["env_steps"] - before["env_steps"] == 5
     assert p.timing["seconds"] > before["seconds"]
+
+
+def test_mujoco_c_holds_the_terrain_bank_once_and_steps_each_env_on_its_own_terrain():
+    """MuJoCo C keeps one model per thread and loads each environment's
+    heightfield from the bank: a batch mixing levels and variants steps
+    exactly as a model made for each terrain alone would."""
+    import copy
+
+    import mujoco
+
+    env = quadteam.make_env("terrain", zscale_max=0.1, backend="mujoco",
+                            **{"terrain.variants": 6})  # fmt: skip
+    p = env.physics
+    assert len({id(m) for m in p._thread_models}) == p.threads  # not one per terrain
+    assert p._bank.shape[:2] == (3, 6)
+    n = 12
+    level = np.arange(n) % 3
+    variant = (np.arange(n) * 5) % 6
+    keys = jax.random.split(jax.random.PRNGKey(3), n)
+    state = jax.vmap(env.reset)(keys, jp.asarray(level, jp.int32))
+    d = jax.device_get(state.data)
+    fields = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart")
+    qpos, qvel, act, ctrl, warm = (np.asarray(getattr(d, k), np.float64) for k in fields)
+    got = p._host_step(qpos, qvel, act, ctrl, warm, np.asarray(d.time), level, variant)[0]
+    for i in range(n):
+        m = copy.deepcopy(env.mj_model)
+        m.hfield_data[:] = env._hfield_data[level[i], variant[i]]
+        data = mujoco.MjData(m)
+        data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[i], qvel[i], ctrl[i]
+        data.qacc_warmstart[:] = warm[i]
+        mujoco.mj_step(m, data, p.n_substeps)
+        np.testing.assert_allclose(got[i], data.qpos, atol=1e-6, err_msg=f"env {i}")
+    # Terrains differ where it matters: the same start on two variants of level 2.
+    assert np.abs(env._hfield_data[2, 0] - env._hfield_data[2, 1]).max() > 0.01

@@ -32,7 +32,8 @@ TINY = ["--config", "cpu", "--scenario", "straight", "--backend", "mujoco", "--n
         "--unroll_length", "5", "--num_minibatches", "2", "--num_epochs", "1", "--hidden", "32,32",
         "--no-progress", "--final-eval", "0", "--std_anneal_to", "0", "--num_iterations", "3",
         "--checkpoint_every", "1"]
-TINY_R = TINY[:2] + TINY[4:]   # --resume refuses --scenario (config.json fixes it)
+# --resume refuses --config/--scenario/--hidden (config.json fixes them)
+TINY_R = [a for i, a in enumerate(TINY) if not {a, TINY[i - 1]} & {"--config", "--scenario", "--hidden"}]
 EV = ["--episodes", "2", "--backend", "mujoco"]   # evaluate adds --no-video
 PROTECT = ["policy.npz", "metrics.jsonl", "config.json", "checkpoints"]
 CASES = []
@@ -156,7 +157,7 @@ def build():
     case("resume_empty_dir", "train", TINY_R, "error", lambda: (mk(S / "cases/empty"), ["--resume", f"{S}/cases/empty"])[1])
     case("resume_only_checkpoints", "train", TINY_R, "error", lambda: ["--resume", str(copy(
          "resume_only_ckpt", lambda d: [rm(f)(d) for f in ("config.json", "metrics.jsonl", "policy.npz", "tb")]))])
-    case("resume_changed_num_envs", "train", TINY_R[:4] + ["--num_envs", "8"] + TINY_R[6:-4] + ["--num_iterations", "4"],
+    case("resume_changed_num_envs", "train", TINY_R[:2] + ["--num_envs", "8"] + TINY_R[4:-4] + ["--num_iterations", "4"],
          "either", lambda: ["--resume", str(copy("resume_numenvs"))], ["policy.npz"])
     case("resume_missing_dir", "train", TINY_R + ["--resume", f"{S}/cases/nope"], "error")
     # absurd training values (each on a fresh run dir)

@@ -189,6 +189,8 @@ def evaluate(
         "zscale": env.config.terrain.initial_level * env.config.terrain.zscale_step,
         "level": env.config.terrain.initial_level,
         "terrain_seed": env.config.terrain.seed,
+        # Which terrain of the level each episode drew (of terrain.variants).
+        "terrain_variants": [int(v) for v in traj["terrain_variant"]],
         "joint_noise": ec.joint_noise,
         "push_speed": ec.push_speed,
         "push_every_s": ec.push_every_s,
@@ -452,6 +454,7 @@ def _rollout(env: TeamEnv, policy, ec: EvalConfig) -> dict[str, np.ndarray]:
     out = jax.device_get(run(state))
     traj = {k: np.asarray(v) for k, v in out.items() if not k.startswith("event/")}
     traj["events"] = {k: float(np.sum(out[k])) for k in events}
+    traj["terrain_variant"] = np.asarray(state.info["variant"])  # [n] the terrain each drew
     return traj
 
 

@@ -258,6 +258,8 @@ def evaluated(runs):
 def test_evaluation_writes_trajectory_and_summary(evaluated):
     whole, summary = evaluated
     assert summary["episodes"] == 2 and summary["zscale"] == pytest.approx(0.1)
+    assert len(summary["terrain_variants"]) == 2  # the terrain each episode drew
+    assert all(0 <= v < 2 for v in summary["terrain_variants"])  # of terrain.variants = 2
     files = sorted(p.name for p in (whole / "eval").iterdir())
     assert any(f.endswith(".npz") for f in files) and any(f.endswith(".json") for f in files)
     npz = next((whole / "eval").glob("*.npz"))

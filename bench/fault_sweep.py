@@ -143,9 +143,11 @@ def build():
                       "ckpt_missing": rm("checkpoints"), "ckpt_empty": put("checkpoints/3/default/_METADATA", b""),
                       "ckpt_random": put("checkpoints/3/default/manifest.ocdbt", os.urandom(512)),
                       "ckpt_isfile": put("checkpoints", b"x")}.items():
+        # train on one more iteration; falling back to an older intact checkpoint or
+        # rebuilding metrics is as acceptable as a clear refusal
         n = f"resume_{kind}"
-        case(n, "train", TINY_R, "error", (lambda n=n, dmg=dmg: ["--resume", str(copy(n, dmg))]),
-             ["policy.npz", "config.json"])
+        case(n, "train", TINY_R[:-4] + ["--num_iterations", "4"], "error" if kind == "ckpt_missing" else "either",
+             (lambda n=n, dmg=dmg: ["--resume", str(copy(n, dmg))]), ["config.json"])
     # evaluate/export on a run whose checkpoints or metrics are gone: policy.npz suffices
     for cli, extra in [("evaluate", EV + ["--no-video"]), ("export", [])]:
         n = f"{cli}_no_checkpoints_metrics"
@@ -213,7 +215,9 @@ def build():
     case("export_out_is_file", "export", ["--out", str(S / "afile")], "error", lambda: (afile(), [str(BASE)])[1], PROTECT)
     case("compare_out_under_file", "compare", EV + ["--out", str(S / "afile/x")], "error",
          lambda: (afile(), [str(BASE)])[1], PROTECT)
-    case("compare_out_is_dir", "compare", EV + ["--out", str(S)], "error", lambda: [str(BASE)], PROTECT)
+    # --out is a file stem: DIR/x writes DIR/x.csv etc. beside DIR, which is as documented
+    case("compare_out_stem_of_dir", "compare", EV + ["--out", f"{S}/cases/stemdir"], "ok",
+         lambda: (mk(S / "cases/stemdir"), [str(BASE)])[1], PROTECT)
     # full disk: a 2 MiB tmpfs filled to the brim
     full = S / "full"
     for cli, extra in [("train", TINY + ["--run-dir", f"{full}/run"]), ("evaluate", EV + ["--no-video", "--out", f"{full}/ev"]),

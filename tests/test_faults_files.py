@@ -21,6 +21,7 @@ from test_faults import HANG_S, TINY, _assert_policy_loads, _checkpoints, _itera
 
 from quadteam.evaluate import _masked_mean
 from quadteam.ppo import runner
+from train import compare as compare_cli
 from train import evaluate as evaluate_cli
 from train import sweep as sweep_cli
 from train import train as train_cli
@@ -89,6 +90,34 @@ def test_a_resume_on_a_full_disk_is_one_line_and_changes_nothing(finished, tmp_p
             train_cli.main(["--resume", str(run_dir), "--num_iterations", "3", "--no-progress"])
         assert (run_dir / "config.json").read_text() == before  # atomic: the old one whole
         assert _iterations(run_dir) == [1, 2]
+
+
+def _fill(disk: Path) -> None:
+    with (disk / "filler").open("wb") as f, contextlib.suppress(OSError):
+        while True:
+            f.write(b"\0" * 65536)
+            f.flush()
+
+
+def test_a_full_disk_is_one_line_for_a_new_run_an_evaluation_and_a_sweep(finished, tmp_path):
+    """Fault sweep: a new run whose lock file could be opened but not written,
+    and evaluations whose trajectory did not fit, ended in tracebacks."""
+    with _tmpfs(tmp_path / "small", "1m") as disk:
+        (disk / "run").mkdir()
+        (disk / "run" / runner.LOCK_FILE).touch()  # opened fine, written not
+        _fill(disk)
+        with pytest.raises(SystemExit, match=r"error: .*cannot write in .*No space left"):
+            train_cli.main([*TINY, "--num_iterations", "1", "--run-dir", str(disk / "run")])
+        rollout = ["--episodes", "2", "--backend", "mujoco"]
+        with pytest.raises(SystemExit, match=r"^error: could not write .*No space left on device"):
+            evaluate_cli.main([str(finished), *rollout, "--no-video", "--out", str(disk / "ev")])
+        with pytest.raises(SystemExit, match=r"^error: could not write .*No space left on device"):
+            sweep_cli.main([str(finished), *rollout, "--masses", "8", "--out", str(disk / "sw")])
+    assert not any(p.name.endswith(".npz") for p in (finished / "eval").glob("*"))  # untouched
+    # compare's --out under a file: refused before any evaluation, in one line.
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(SystemExit, match=r"^error: cannot write in .*afile"):
+        compare_cli.main([str(finished), *rollout, "--out", str(tmp_path / "afile" / "x")])
 
 
 # --- read-only folders ------------------------------------------------------------

@@ -15,8 +15,8 @@ import sys
 from pathlib import Path
 
 from quadteam import compare, results
-from quadteam.evaluate import EvalConfig
-from train.evaluate import add_rollout_args, rollout_fields
+from quadteam.evaluate import EvalConfig, writable_dir
+from train.evaluate import add_rollout_args, os_error_line, rollout_fields
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,6 +35,7 @@ def main(argv: list[str] | None = None) -> tuple[list[dict], dict]:
     if args.out.suffix:
         raise SystemExit(f"error: --out {args.out} is a file stem (no suffix): OUT.csv, OUT.png")
     try:
+        writable_dir(args.out.parent)  # before the evaluations, which a late refusal would lose
         ec = EvalConfig(
             scenario=args.scenario, payload_mass=args.payload_mass, forward_speed=args.speed,
             **rollout_fields(args),
@@ -42,6 +43,8 @@ def main(argv: list[str] | None = None) -> tuple[list[dict], dict]:
         rows, summary = compare.compare(args.run_dirs, ec, args.out)
     except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
+    except OSError as e:  # a full disk, a read-only folder, a file where a folder must be
+        raise SystemExit(f"error: {os_error_line(e, args.out.parent)}") from None
     figure = results.plot_comparison(args.out)
     for layout, s in summary.items():
         jerk = s["joint_jerk"]

@@ -51,6 +51,13 @@ def add_rollout_args(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
+def os_error_line(e: OSError, folder: Path) -> str:
+    """One line for a failed write: the file (or else the folder written to)
+    and why; the work is not kept."""
+    where = e.filename or folder
+    return f"could not write {where}: {e.strerror or e}; nothing of this evaluation was kept"
+
+
 def rollout_fields(args) -> dict:
     """The :class:`EvalConfig` fields :func:`add_rollout_args` sets, by name."""
     return {
@@ -101,6 +108,8 @@ def main(argv: list[str] | None = None) -> dict:
         summary = evaluate(args.run_dir, ec, video=not args.no_video, out_dir=args.out)
     except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
+    except OSError as e:  # a full disk, a read-only folder, a file where a folder must be
+        raise SystemExit(f"error: {os_error_line(e, args.out or args.run_dir / 'eval')}") from None
     if args.json:
         print(json.dumps(summary, indent=2))
     else:

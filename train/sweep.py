@@ -21,7 +21,7 @@ from pathlib import Path
 from quadteam import results
 from quadteam.sweep import SweepConfig, sweep
 from train import restore_interrupts
-from train.evaluate import add_rollout_args
+from train.evaluate import add_rollout_args, os_error_line
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,6 +57,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         rows = sweep(args.run_dir, sc, out=args.out)
     except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
+    except OSError as e:  # a full disk, a read-only folder, a file where a folder must be
+        raise SystemExit(f"error: {os_error_line(e, args.out or args.run_dir)}") from None
     root = args.out or args.run_dir
     figure = results.plot_sweep(root, args.name)
     print(f"wrote {root / 'sweep' / args.name}.csv, .json and {figure}")

@@ -20,6 +20,7 @@ at the end of its iteration with a checkpoint (:class:`TrainingInterrupted`).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import errno
 import fcntl
@@ -367,7 +368,8 @@ def claim(run_dir: Path):
         f.write(f"{os.getpid()}\n")
         f.flush()
     except OSError as e:  # a full disk where the lock file itself could still be opened
-        f.close()
+        with contextlib.suppress(OSError):  # closing flushes again, and fails again
+            f.close()
         raise RunStorageError(f"cannot write in {run_dir}: {e.strerror or e}") from None
     # Owned now: what a writer killed mid-write left behind can go (its target is intact).
     for sub in (run_dir, run_dir / "eval"):

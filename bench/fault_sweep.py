@@ -320,7 +320,9 @@ def main():
     a.out.mkdir(parents=True, exist_ok=True)
     done = {}
     if a.keep and (a.out / "cases.jsonl").exists():
-        done = {r["name"]: r for r in map(json.loads, (a.out / "cases.jsonl").read_text().splitlines())}
+        done = {r["name"]: r for r in map(json.loads, (a.out / "cases.jsonl").read_text().splitlines())
+                if r["outcome"] != "not_run"}   # those run now
+        (a.out / "cases.jsonl").write_text("".join(json.dumps(r) + "\n" for r in done.values()))
     matrix = ("_policy_", "_config_")   # the big damage matrix runs last: one-off cases first
     cases = sorted((c for c in CASES if a.only in c["name"]), key=lambda c: any(m in c["name"] for m in matrix))
     t0, counts = time.time(), {}

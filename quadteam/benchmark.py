@@ -12,6 +12,10 @@ copying arrays in and out) and the remainder, JAX's own work.  Prints a
 table and writes JSON after every row.
 
     python -m quadteam.benchmark --backend mjx mujoco --batch 64 --steps 20 --out bench.json
+
+``--scenario straight straight-robust`` measures scenarios side by side in one
+run (every row names its scenario): the cost of domain randomization, pushes
+and sensor noise against the nominal world.
 """
 
 from __future__ import annotations
@@ -285,29 +289,35 @@ def machine() -> dict:
 
 
 def _training_rows(
-    env: TeamEnv, num_envs: int, unroll: int, minibatches: int, rows: list, save
-) -> None:
-    """Appends one row per layout and brax's PPO to ``rows``, calling ``save`` after each."""
+    env: TeamEnv, num_envs: int, unroll: int, minibatches: int, rows: list, save,
+    layouts=None, brax: bool = True,
+) -> None:  # fmt: skip
+    """Appends one row per layout (default all) and brax's PPO to ``rows``,
+    calling ``save`` after each."""
     from quadteam.brax_compat import measure_brax_ppo
     from quadteam.ppo.networks import LAYOUTS
 
     print(
-        f"{'training':>15} {env.backend:>8} {'compile s':>9} {'s/iteration':>11} "
-        f"{'env steps/s':>12} {'in physics':>10}"
+        f"{'training':>15} {env.backend:>8} {env.config.name:>16} {'compile s':>9} "
+        f"{'s/iteration':>11} {'env steps/s':>12} {'in physics':>10}"
     )
-    for layout in LAYOUTS:
+    for layout in layouts or LAYOUTS:
         r = measure_training(env, layout, num_envs, unroll, num_minibatches=minibatches)
+        r["scenario"] = env.config.name
         rows.append(r)
         save()
         share = f"{r['physics_fraction']:>10.0%}" if "physics_fraction" in r else ""
         print(
-            f"{layout:>15} {'':>8} {r['compile_iteration_s']:>9.1f} {r['iteration_s']:>11.3f} "
-            f"{r['env_steps_per_s']:>12.0f} {share}",
+            f"{layout:>15} {'':>8} {'':>16} {r['compile_iteration_s']:>9.1f} "
+            f"{r['iteration_s']:>11.3f} {r['env_steps_per_s']:>12.0f} {share}",
             flush=True,
         )
+    if not brax:
+        return
     b = measure_brax_ppo(env, num_envs, unroll, num_minibatches=minibatches, iterations=12)
     b["layout"] = "brax stock PPO (one agent, 48 actions)"
     b["backend"] = env.backend
+    b["scenario"] = env.config.name
     rows.append(b)
     save()
     print(
@@ -318,7 +328,11 @@ def _training_rows(
 
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--scenario", default="straight")
+    p.add_argument(
+        "--scenario", nargs="+", default=["straight"],
+        help="scenarios to measure side by side (default straight); the first gets every "
+        "training layout and brax's PPO, the others the decentralized layout",
+    )  # fmt: skip
     p.add_argument(
         "--backend", nargs="+", choices=physics.BACKENDS, default=["auto"],
         help="physics backends to measure, in one run (default auto: mujoco on a CPU)",
@@ -346,14 +360,18 @@ def main(argv: list[str] | None = None) -> dict:
         p.error(f"--steps {args.steps}: must be at least 1")
 
     backends = list(dict.fromkeys(physics.resolve_backend(b) for b in args.backend))
-    envs = {b: make_env(args.scenario, backend=b) for b in backends}
+    try:
+        envs = {(s, b): make_env(s, backend=b) for s in args.scenario for b in backends}
+    except ValueError as e:
+        p.error(str(e))
     info = machine()
     print(
-        f"quadteam env benchmark: {args.scenario} on {info['device']} ({info['platform']}), "
-        f"physics: {', '.join(backends)}"
+        f"quadteam env benchmark: {', '.join(args.scenario)} on {info['device']} "
+        f"({info['platform']}), physics: {', '.join(backends)}"
     )
     rows, limits = [], []
-    result = {"machine": info, "scenario": args.scenario, "env": rows, "physics": limits}
+    result = {"machine": info, "scenario": args.scenario[0], "scenarios": args.scenario,
+              "env": rows, "physics": limits}  # fmt: skip
 
     def save() -> None:
         # After every row: a run cut short still leaves what it measured.
@@ -373,19 +391,21 @@ def main(argv: list[str] | None = None) -> dict:
         )
         save()
     print(
-        f"{'backend':>8} {'batch':>6} {'compile reset s':>15} {'compile step s':>14} "
-        f"{'env steps/s':>12} {'limit env steps/s':>17} {'env/limit':>9} {'in physics':>10}"
+        f"{'scenario':>16} {'backend':>8} {'batch':>6} {'compile reset s':>15} "
+        f"{'compile step s':>14} {'env steps/s':>12} {'limit env steps/s':>17} "
+        f"{'env/limit':>9} {'in physics':>10}"
     )
-    for backend, env in envs.items():
+    for (scenario, backend), env in envs.items():
         for b in args.batch:
-            r = measure_env(env, b, args.steps, repeats=args.repeats)
+            r = {"scenario": scenario, **measure_env(env, b, args.steps, repeats=args.repeats)}
             rows.append(r)
             line = (
-                f"{backend:>8} {b:>6} {r['compile_reset_s']:>15.1f} "
+                f"{scenario:>16} {backend:>8} {b:>6} {r['compile_reset_s']:>15.1f} "
                 f"{r['compile_step_scan_s']:>14.1f} {r['env_steps_per_s']:>12.0f}"
             )
             if not args.no_physics:
                 lim = measure_physics(env, b, args.steps, repeats=args.repeats)
+                lim["scenario"] = scenario
                 limits.append(lim)
                 ratio = r["env_steps_per_s"] / lim["env_steps_per_s"]
                 line += f" {lim['env_steps_per_s']:>17.0f} {ratio:>9.2f}"
@@ -395,10 +415,12 @@ def main(argv: list[str] | None = None) -> dict:
             save()
     if args.training:
         result["training"] = []
-        for env in envs.values():
+        for (scenario, _), env in envs.items():
+            first = scenario == args.scenario[0]
             _training_rows(
-                env, args.training, args.unroll, args.minibatches, result["training"], save
-            )
+                env, args.training, args.unroll, args.minibatches, result["training"], save,
+                layouts=None if first else ("decentralized",), brax=first,
+            )  # fmt: skip
     save()
     if args.out:
         print(f"wrote {args.out}")

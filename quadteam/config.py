@@ -30,6 +30,7 @@ from quadteam.checks import (
     validate,
 )
 from quadteam.physics import BACKENDS
+from quadteam.randomize import RandomizeConfig
 from quadteam.rewards import AGGREGATIONS, Sharpness, Weights
 from quadteam.scene import STANDING_HEIGHT, SceneConfig
 from quadteam.terrain import TerrainConfig
@@ -205,6 +206,7 @@ class ScenarioConfig:
     termination: TerminationConfig = TerminationConfig()
     push: PushConfig = PushConfig()
     obs_noise: ObsNoiseConfig = ObsNoiseConfig()
+    randomize: RandomizeConfig = RandomizeConfig()
     episode_length: int = 400
     """Control steps per episode before truncation (Section IV-A: 400)."""
     action_scale: float = 0.5

@@ -42,6 +42,7 @@ from quadteam import (
     curriculum,
     observations,
     physics,
+    randomize,
     readings,
     rewards,
     scene,
@@ -99,8 +100,14 @@ class TeamEnv:
             if self.flat
             else self.terrain_heights.reshape(num_levels, num_variants, -1) / sc.terrain_max_height
         )
+        # Domain randomization: per-environment model values, drawn at reset.
+        self.randomizer = (
+            randomize.Randomizer(config.randomize, self.mj_model, self.index, sc.num_agents)
+            if config.randomize.on
+            else None
+        )
         self.physics = physics.make_physics(
-            config.backend, self.mj_model, self._hfield_data, sc.n_substeps
+            config.backend, self.mj_model, self._hfield_data, sc.n_substeps, self.randomizer
         )
         self.backend = self.physics.name
         self.terrain_origin = (
@@ -184,6 +191,8 @@ class TeamEnv:
         noise = cfg.reset_joint_noise
         if noise > 0:  # split only then: a run without noise keeps its random stream
             rng, key_noise = jax.random.split(rng)
+        if self.randomizer is not None:  # likewise
+            rng, key_randomize = jax.random.split(rng)
 
         # Stand every robot on the terrain under its vertex; the payload rests
         # level on the highest support.
@@ -222,6 +231,8 @@ class TeamEnv:
         }
         if self._resample_steps:  # only then: the paper's scenarios keep their state's layout
             info["commanded_distance"] = jp.zeros(())
+        if self.randomizer is not None:  # this episode's world: {quantity: draw}
+            info["randomize"] = self.randomizer.draw(key_randomize)
         return data, info
 
     def _draw_command(self, key: jax.Array) -> jax.Array:
@@ -263,7 +274,8 @@ class TeamEnv:
         data = state.data.replace(ctrl=self._ctrl(state.data.ctrl, action))
         if cfg.push.on:
             data, info = self._push(data, info)
-        data = self.physics.step(data, info["level"], info["variant"])
+        params = None if self.randomizer is None else self.randomizer.values(info["randomize"])
+        data = self.physics.step(data, info["level"], info["variant"], params)
         finite = jp.all(jp.isfinite(data.qpos)) & jp.all(jp.isfinite(data.qvel))
 
         kin = self._read(data, info)

@@ -35,6 +35,7 @@ from quadteam.ppo import runner
 from quadteam.ppo.normalizer import preprocessor
 from quadteam.ppo.rollout import make_policy
 from quadteam.ppo.train import make_networks
+from quadteam.randomize import QUANTITIES
 from quadteam.scene import MAX_PAYLOAD_MASS
 
 
@@ -79,6 +80,10 @@ class EvalConfig:
     obs_noise_scale: float = 0.0
     """Sensor noise: this multiple of the reference noise
     (:data:`quadteam.config.REFERENCE_OBS_NOISE`; 0: exact readings)."""
+    ground_friction: float | None = None
+    """Terrain-foot sliding friction; default the scene's (0.7)."""
+    payload_com_offset: float = 0.0
+    """The payload's centre of mass moved this far (m) along its own x axis."""
 
     def __post_init__(self):
         if not 0 <= self.push_speed <= 2.0:
@@ -87,6 +92,14 @@ class EvalConfig:
             raise ValueError(f"push_every_s={self.push_every_s} must be positive")
         if not 0 <= self.obs_noise_scale <= 10:
             raise ValueError(f"obs_noise_scale={self.obs_noise_scale} must lie in [0, 10]")
+        lo, hi = QUANTITIES["ground_friction"][:2]
+        if self.ground_friction is not None and not lo <= self.ground_friction <= hi:
+            raise ValueError(f"ground_friction={self.ground_friction} must lie in [{lo:g}, {hi:g}]")
+        lo, hi = QUANTITIES["payload_com_offset"][:2]
+        if not lo <= self.payload_com_offset <= hi:
+            raise ValueError(
+                f"payload_com_offset={self.payload_com_offset} must lie in [{lo:g}, {hi:g}] m"
+            )
         if self.terrain_seed is not None and self.terrain_seed < 0:
             raise ValueError(f"terrain_seed={self.terrain_seed} must be >= 0")
         if not 0 <= self.joint_noise <= 0.5:
@@ -135,6 +148,13 @@ def eval_env(run_dir: Path, ec: EvalConfig) -> TeamEnv:
                       "push.every_s": ec.push_every_s})  # fmt: skip
     noise = REFERENCE_OBS_NOISE.scaled(ec.obs_noise_scale)
     overrides.update({f"obs_noise.{k}": v for k, v in dataclasses.asdict(noise).items()})
+    # So is the world: the nominal model (a randomized run evaluated at its
+    # scene's values), with a fixed friction or payload offset where named.
+    overrides.update({f"randomize.{q}": () for q in QUANTITIES})
+    if ec.ground_friction is not None:
+        overrides["randomize.ground_friction"] = (ec.ground_friction, ec.ground_friction)
+    if ec.payload_com_offset:
+        overrides["randomize.payload_com_offset"] = (ec.payload_com_offset,) * 2
     return TeamEnv(override_scenario(base, **overrides))
 
 
@@ -195,6 +215,11 @@ def evaluate(
         "push_speed": ec.push_speed,
         "push_every_s": ec.push_every_s,
         "obs_noise_scale": ec.obs_noise_scale,
+        "ground_friction": ec.ground_friction,  # None: the scene's (scene.friction)
+        "payload_com_offset": ec.payload_com_offset,
+        "trained_randomize": {
+            q: list(getattr(trained.randomize, q)) for q in trained.randomize.active
+        },
         "episodes": ec.episodes,
         "falls": int(np.sum(~survived)),
         # What the count says about the rate: 0 in 16 still allows 21 %.
@@ -403,6 +428,8 @@ def _tag(s: dict) -> str:
         f"{'_t{}'.format(s['terrain_seed']) if s.get('terrain_seed') else ''}"
         f"{'_p{:g}e{:g}'.format(s['push_speed'], s['push_every_s']) if s.get('push_speed') else ''}"
         f"{'_o{:g}'.format(s['obs_noise_scale']) if s.get('obs_noise_scale') else ''}"
+        f"{'_f{:g}'.format(s['ground_friction']) if s.get('ground_friction') is not None else ''}"
+        f"{'_c{:g}'.format(s['payload_com_offset']) if s.get('payload_com_offset') else ''}"
         f"_n{s['episodes']}_s{s['seed']}"
     )
 

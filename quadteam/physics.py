@@ -89,10 +89,14 @@ class MjxPhysics:
 
     name = "mjx"
 
-    def __init__(self, mj_model: mujoco.MjModel, hfield_data: jax.Array | None, n_substeps: int):
+    def __init__(
+        self, mj_model: mujoco.MjModel, hfield_data: jax.Array | None, n_substeps: int,
+        randomizer=None,
+    ):  # fmt: skip
         self.mjx_model = mjx.put_model(mj_model)
         self._hfield_data = hfield_data  # [L, V, nrow * ncol] or None (a plane)
         self.n_substeps = n_substeps
+        self._randomizer = randomizer  # quadteam.randomize.Randomizer or None
 
     def make_data(self) -> mjx.Data:
         return mjx.make_data(self.mjx_model)
@@ -102,8 +106,12 @@ class MjxPhysics:
             return self.mjx_model
         return self.mjx_model.replace(hfield_data=self._hfield_data[level, variant])
 
-    def step(self, data: mjx.Data, level: jax.Array, variant: jax.Array) -> mjx.Data:
+    def step(self, data: mjx.Data, level: jax.Array, variant: jax.Array, params=None) -> mjx.Data:
+        """``params``: this environment's randomized model values (see
+        :mod:`quadteam.randomize`), or None for the nominal model."""
         model = self.model_at(level, variant)
+        if params is not None:
+            model = self._randomizer.apply_mjx(model, params)
 
         def physics_step(d, _):
             return mjx.step(model, d), None
@@ -136,15 +144,16 @@ class MujocoPhysics:
         hfield_data: np.ndarray | None,
         n_substeps: int,
         threads: int | None = None,
+        randomizer=None,
     ):
         self.n_substeps = n_substeps
         self.threads = threads or cpu_threads()
         self._flat = hfield_data is None
-        if self._flat:
-            self._bank = None
+        self._randomizer = randomizer  # quadteam.randomize.Randomizer or None
+        self._bank = None if self._flat else np.asarray(hfield_data, np.float32)  # [L, V, n]
+        if self._flat and randomizer is None:
             self._thread_models = [mj_model] * self.threads  # read only: one model serves all
-        else:
-            self._bank = np.asarray(hfield_data, np.float32)  # [L, V, nrow * ncol]
+        else:  # each thread writes its environment's terrain or parameters into its own
             self._thread_models = [copy.deepcopy(mj_model) for _ in range(self.threads)]
         self._loaded: list[tuple[int, int] | None] = [None] * self.threads
         m = mj_model
@@ -160,7 +169,12 @@ class MujocoPhysics:
         z = {k: jp.zeros(n) for k, n in self.sizes.items()}
         return PhysicsData(time=jp.zeros(()), **z)
 
-    def step(self, data: PhysicsData, level: jax.Array, variant: jax.Array) -> PhysicsData:
+    def step(
+        self, data: PhysicsData, level: jax.Array, variant: jax.Array, params=None
+    ) -> PhysicsData:
+        """``params``: this environment's randomized model values (see
+        :mod:`quadteam.randomize`), or None for the nominal model."""
+        extra = () if params is None else (jp.asarray(params, jp.float32),)
         shapes = tuple(
             jax.ShapeDtypeStruct(x.shape, x.dtype)
             for x in (data.qpos, data.qvel, data.act, data.qacc_warmstart, data.time,
@@ -169,7 +183,7 @@ class MujocoPhysics:
         qpos, qvel, act, warm, time_, sensordata = jax.pure_callback(
             self._host_step, shapes,
             data.qpos, data.qvel, data.act, data.ctrl, data.qacc_warmstart, data.time,
-            jp.asarray(level, jp.int32), jp.asarray(variant, jp.int32),
+            jp.asarray(level, jp.int32), jp.asarray(variant, jp.int32), *extra,
             vmap_method="broadcast_all",
         )  # fmt: skip
         return data.replace(
@@ -178,7 +192,7 @@ class MujocoPhysics:
 
     # --- host side ----------------------------------------------------------
 
-    def _host_step(self, qpos, qvel, act, ctrl, warm, time_, level, variant):
+    def _host_step(self, qpos, qvel, act, ctrl, warm, time_, level, variant, params=None):
         """The callback: NumPy arrays with any leading batch shape in, the same out."""
         t0 = time.perf_counter()
         lead = np.shape(time_)  # batch dims (none for an unbatched call)
@@ -190,6 +204,8 @@ class MujocoPhysics:
         else:
             level = np.broadcast_to(np.asarray(level), lead).reshape(n)
             variant = np.broadcast_to(np.asarray(variant), lead).reshape(n)
+        if params is not None:
+            params = np.asarray(params, np.float64).reshape(n, -1)
         sizes = self.sizes
         out = {
             "qpos": np.empty((n, sizes["qpos"])),
@@ -211,6 +227,8 @@ class MujocoPhysics:
                 if not self._flat and self._loaded[k] != (level[i], variant[i]):
                     m.hfield_data[:] = self._bank[level[i], variant[i]].reshape(-1)
                     self._loaded[k] = (level[i], variant[i])
+                if params is not None:
+                    self._randomizer.apply_mujoco(m, params[i])
                 self._step_one(d, m, i, state, time_, out)
 
         t_pool = time.perf_counter()
@@ -250,14 +268,14 @@ class MujocoPhysics:
 
 
 def make_physics(
-    backend: str, mj_model: mujoco.MjModel, hfield_data, n_substeps: int
+    backend: str, mj_model: mujoco.MjModel, hfield_data, n_substeps: int, randomizer=None
 ) -> MjxPhysics | MujocoPhysics:
-    """The physics of a backend name (``auto`` resolved, see :func:`resolve_backend`)."""
+    """The physics of a backend name (``auto`` resolved, see :func:`resolve_backend`);
+    ``randomizer``: a :class:`quadteam.randomize.Randomizer` whose values ``step``
+    may be given, or None."""
     name = resolve_backend(backend)
     if name == "mjx":
-        return MjxPhysics(
-            mj_model, None if hfield_data is None else jp.asarray(hfield_data), n_substeps
-        )
-    return MujocoPhysics(
-        mj_model, None if hfield_data is None else np.asarray(hfield_data), n_substeps
-    )
+        hfield = None if hfield_data is None else jp.asarray(hfield_data)
+        return MjxPhysics(mj_model, hfield, n_substeps, randomizer=randomizer)
+    hfield = None if hfield_data is None else np.asarray(hfield_data)
+    return MujocoPhysics(mj_model, hfield, n_substeps, randomizer=randomizer)

@@ -22,7 +22,8 @@ from quadteam.fileio import atomic_write_text
 
 COLUMNS = (
     "scenario", "backend", "trained_backend", "deterministic", "payload_mass", "forward_speed",
-    "yaw_rate", "zscale", "joint_noise", "push_speed", "obs_noise_scale",
+    "yaw_rate", "zscale", "joint_noise", "push_speed", "obs_noise_scale", "ground_friction",
+    "payload_com_offset",
     "episodes", "falls", "payload_drops", "mean_forward_speed", "mean_yaw_rate",
     "speed_settling_time", "speed_settled", "speed_rms_error", "speed_std",
     "yaw_rate_settling_time", "yaw_rate_settled", "yaw_rate_rms_error", "joint_jerk",
@@ -54,6 +55,10 @@ class SweepConfig:
     push_every_s: float = EvalConfig.push_every_s
     obs_noise_scale: float = EvalConfig.obs_noise_scale
     """Sensor noise, a multiple of the reference (:class:`EvalConfig`)."""
+    ground_friction: float | None = EvalConfig.ground_friction
+    """Terrain-foot friction (:class:`EvalConfig`)."""
+    payload_com_offset: float = EvalConfig.payload_com_offset
+    """The payload's centre-of-mass offset (m; :class:`EvalConfig`)."""
     name: str = "sweep"
     """File stem of the table under ``run_dir/sweep/``."""
 
@@ -84,6 +89,8 @@ def row(summary: dict) -> dict:
         "joint_noise": summary.get("joint_noise", 0.0),  # older summaries had none
         "push_speed": summary.get("push_speed", 0.0),
         "obs_noise_scale": summary.get("obs_noise_scale", 0.0),
+        "ground_friction": summary.get("ground_friction"),
+        "payload_com_offset": summary.get("payload_com_offset", 0.0),
         "episodes": summary["episodes"],
         "falls": summary["falls"],
         "payload_drops": summary["events"].get("event/payload_drop", 0),
@@ -120,6 +127,8 @@ def sweep(run_dir: Path, sc: SweepConfig, progress=print, out: Path | None = Non
             push_speed=sc.push_speed,
             push_every_s=sc.push_every_s,
             obs_noise_scale=sc.obs_noise_scale,
+            ground_friction=sc.ground_friction,
+            payload_com_offset=sc.payload_com_offset,
         )  # fmt: skip
         for mass, speed, yaw in cells
     ]

@@ -72,6 +72,31 @@ def flat_mjx():
     return Compiled(quadteam.make_env("straight", backend="mjx"))
 
 
+# Every randomized quantity (tests/test_randomize.py's ranges) on both backends.
+RANDOMIZED = {
+    "randomize.payload_mass_range": (5.0, 30.0),
+    "randomize.payload_com_offset": (-0.3, 0.3),
+    "randomize.ground_friction": (0.4, 1.0),
+    "randomize.payload_friction": (0.5, 1.0),
+    "randomize.link_mass_scale": (0.9, 1.1),
+    "randomize.stiffness_scale": (0.8, 1.2),
+    "randomize.damping_scale": (0.8, 1.2),
+    "randomize.torque_scale": (0.8, 1.0),
+}
+
+
+@pytest.fixture(scope="session")
+def randomized_mjx():
+    """The straight scenario with every quantity randomized, on MJX."""
+    return Compiled(quadteam.make_env("straight", backend="mjx", **RANDOMIZED))
+
+
+@pytest.fixture(scope="session")
+def randomized_c():
+    """The same on MuJoCo C."""
+    return Compiled(quadteam.make_env("straight", backend="mujoco", **RANDOMIZED))
+
+
 @pytest.fixture(scope="session", params=["mjx", "mujoco"])
 def rough(request):
     """The environment contract holds for both backends: tests taking this run twice."""
@@ -86,7 +111,7 @@ def rough(request):
 # test's own module (its module-scoped runs).  Heavy groups start first so
 # the two workers finish together.  `make test-fast` leaves out the tests
 # marked slow: those that compile an MJX step or train a run.
-MJX_ENV_FIXTURES = {"rough_mjx", "flat_mjx"}
+MJX_ENV_FIXTURES = {"rough_mjx", "flat_mjx", "randomized_mjx"}
 TRAINING_MODULES = {
     "test_runner", "test_faults", "test_faults_files", "test_export",
     "test_ppo_train", "test_benchmark", "test_evaluate_world", "test_video",

@@ -52,6 +52,14 @@ OUT_OF_RANGE = {
     "obs_noise.base_angvel": -0.2,
     "obs_noise.base_vel": -0.1,
     "obs_noise.payload": 20.0,
+    "randomize.payload_mass_range": (30.0, 5.0),  # low > high
+    "randomize.payload_com_offset": (-2.0, 0.0),
+    "randomize.ground_friction": (-0.4, 1.0),  # negative
+    "randomize.payload_friction": (0.0, 1.0),
+    "randomize.link_mass_scale": (0.9,),  # not a pair
+    "randomize.stiffness_scale": (0.8, 5.0),
+    "randomize.damping_scale": (-1.0, 1.0),
+    "randomize.torque_scale": (1.2, 0.8),
     "targets.h0": 0.6,
     "targets.k_h": -0.1,
     "targets.h_min": 0.6,

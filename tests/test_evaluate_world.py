@@ -89,6 +89,41 @@ def test_perturbations_are_the_evaluations_own_and_named_in_the_file(terrain_run
             EvalConfig(**bad)
 
 
+def test_a_randomized_run_is_evaluated_in_the_nominal_world_unless_one_is_named(terrain_run):
+    """A run trained over drawn worlds is judged in its scene's own world
+    (8 kg, friction 0.7), or at the friction and payload offset an evaluation
+    names: a fixed value, the same in every episode, in the summary's name."""
+    from quadteam.evaluate import _tag
+    from train import evaluate as evaluate_cli
+
+    tree = json.loads((terrain_run / "config.json").read_text())
+    tree["scenario"]["randomize"] = {"payload_mass_range": [5.0, 30.0],
+                                     "ground_friction": [0.3, 1.3]}  # fmt: skip
+    (terrain_run / "config.json").write_text(json.dumps(tree))
+    trained, _ = runner.load_config(terrain_run)
+    assert trained.randomize.active == ("payload_mass_range", "ground_friction")
+    plain = eval_env(terrain_run, EvalConfig())
+    assert plain.randomizer is None and not plain.config.randomize.on
+    env = eval_env(terrain_run, EvalConfig(ground_friction=0.4, payload_com_offset=0.1))
+    assert env.config.randomize.ground_friction == (0.4, 0.4)
+    assert env.config.randomize.payload_com_offset == (0.1, 0.1)
+    assert env.config.randomize.payload_mass_range == ()
+    summary = {"scenario": "terrain", "payload_mass": 8.0, "zscale": 0.5, "backend": "mujoco",
+               "deterministic": True, "episodes": 16, "seed": 0, "joint_noise": 0.05,
+               "command": {"forward_speed": 0.75, "yaw_rate": 0.0},
+               "ground_friction": 0.4, "payload_com_offset": 0.1}  # fmt: skip
+    assert "_f0.4_c0.1_" in _tag(summary)
+    assert "_f" not in _tag({**summary, "ground_friction": None, "payload_com_offset": 0.0})
+    args = evaluate_cli.build_parser().parse_args(
+        ["run", "--ground-friction", "1.2", "--payload-com-offset", "-0.2"]
+    )
+    fields = evaluate_cli.rollout_fields(args)
+    assert (fields["ground_friction"], fields["payload_com_offset"]) == (1.2, -0.2)
+    for bad in ({"ground_friction": 0.0}, {"ground_friction": 5.0}, {"payload_com_offset": 2.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            EvalConfig(**bad)
+
+
 def test_a_run_with_another_payload_size_and_terrain_seed_is_evaluated_in_that_world(
     terrain_run,
 ):

@@ -49,6 +49,14 @@ def add_rollout_args(p: argparse.ArgumentParser) -> None:
         "--obs-noise", type=float, default=0.0, metavar="SCALE",
         help="sensor noise, this multiple of legged_gym's noise scales (default 0: exact)",
     )  # fmt: skip
+    p.add_argument(
+        "--ground-friction", type=float, default=None, metavar="MU",
+        help="terrain-foot sliding friction (default: the scene's, 0.7)",
+    )  # fmt: skip
+    p.add_argument(
+        "--payload-com-offset", type=float, default=0.0, metavar="M",
+        help="move the payload's centre of mass this far along its x axis (default 0)",
+    )  # fmt: skip
 
 
 def os_error_line(e: OSError, folder: Path) -> str:
@@ -64,7 +72,8 @@ def rollout_fields(args) -> dict:
         "episodes": args.episodes, "seed": args.seed, "backend": args.backend,
         "deterministic": not args.stochastic, "joint_noise": args.joint_noise,
         "push_speed": args.push_speed, "push_every_s": args.push_every,
-        "obs_noise_scale": args.obs_noise,
+        "obs_noise_scale": args.obs_noise, "ground_friction": args.ground_friction,
+        "payload_com_offset": args.payload_com_offset,
     }  # fmt: skip
 
 

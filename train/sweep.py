@@ -53,6 +53,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             backend=args.backend, name=args.name, deterministic=not args.stochastic,
             joint_noise=args.joint_noise, push_speed=args.push_speed,
             push_every_s=args.push_every, obs_noise_scale=args.obs_noise,
+            ground_friction=args.ground_friction, payload_com_offset=args.payload_com_offset,
         )  # fmt: skip
         rows = sweep(args.run_dir, sc, out=args.out)
     except (ValueError, FileNotFoundError) as e:

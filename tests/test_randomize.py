@@ -44,7 +44,7 @@ def test_off_by_default_and_in_no_paper_scenario():
     for name in ("straight", "curve", "terrain"):
         env = quadteam.make_env(name, backend="mujoco")
         assert env.randomizer is None
-        assert "randomize" not in env.reset(jax.random.PRNGKey(0)).info
+        assert "randomize" not in jax.eval_shape(env.reset, jax.random.PRNGKey(0)).info
 
 
 def test_each_environment_draws_its_own_world_within_the_ranges(every_c):
@@ -133,69 +133,79 @@ def test_the_drawn_values_are_the_named_quantities(every_c):
     assert m.body_mass[trunk] != nom.body_mass[trunk]
 
 
-def _stand(env, steps, kick=None, key=0):
-    """Steps a standing team (zero actions) on MuJoCo C; ``kick`` sets every
-    robot base's x velocity first.  Returns the last state."""
-    c = Compiled(env)
-    state = c.reset_one(jax.random.PRNGKey(key))
+# Draws that give the scene's own model: the physical tests below set every
+# draw of the shared randomized environment by hand (one compiled step).
+NOMINAL = {
+    "payload_mass_range": 8.0, "payload_com_offset": 0.0, "ground_friction": 0.7,
+    "payload_friction": 0.7, "link_mass_scale": 1.0, "stiffness_scale": 1.0,
+    "damping_scale": 1.0, "torque_scale": 1.0,
+}  # fmt: skip
+
+
+def _stand(c, steps, kick=None, action=0.0, **values):
+    """Steps compiled env ``c`` (MuJoCo C) at a fixed action from the standing
+    start; ``values``: the world (nominal where not named), for the randomized
+    env; ``kick`` sets every robot base's x velocity first.  Returns the states."""
+    env = c.env
+    state = c.reset_one(jax.random.PRNGKey(0))
+    if env.randomizer is not None:
+        like = state.info["randomize"]
+        world = {q: jp.full(like[q].shape, values.get(q, NOMINAL[q]), jp.float32) for q in like}
+        state = state.replace(info={**state.info, "randomize": world})
     if kick is not None:
         qvel = state.data.qvel.at[env.index.root_qvel[:, 0]].set(kick)
         state = state.replace(data=state.data.replace(qvel=qvel))
+    states = []
     for _ in range(steps):
-        state = c.step_one(state, jp.zeros((env.num_agents, 12)))
-    return state
+        state = c.step_one(state, jp.full((env.num_agents, 12), action))
+        states.append(state)
+    return states
 
 
-def _trunk_height(env, state):
-    return float(np.mean(np.asarray(state.data.qpos)[env.index.root_qpos[:, 2]]))
+def _trunk_heights(c, states) -> np.ndarray:
+    return np.asarray(states[-1].data.qpos)[c.env.index.root_qpos[:, 2]]
 
 
-def test_a_heavier_payload_and_softer_joints_press_the_team_down():
-    light = _trunk_height(e := _env(payload_mass_range=(5.0, 5.0)), _stand(e, 60))
-    heavy = _trunk_height(e := _env(payload_mass_range=(30.0, 30.0)), _stand(e, 60))
-    soft = _trunk_height(e := _env(payload_mass_range=(30.0, 30.0), stiffness_scale=(0.5, 0.5)),
-                         _stand(e, 60))  # fmt: skip
+@pytest.mark.parametrize(
+    "values, scene",
+    [({}, {}), ({"payload_mass_range": 30.0}, {"scene.payload_mass": 30.0}),
+     ({"ground_friction": 1.0, "payload_friction": 1.0}, {"friction": 1.0})],
+    ids=["nominal", "payload_mass", "friction"],
+)  # fmt: skip
+def test_a_fixed_draw_is_the_scene_built_with_that_value(every_c, values, scene):
+    """A draw means what the scene's own parameter means: the randomized
+    environment at these draws steps like the scene compiled with them (a
+    kicked team, so that friction matters); nominal draws give the nominal scene."""
+    built_c = Compiled(quadteam.make_env("straight", backend="mujoco", **scene))
+    drawn = _stand(every_c, 40, kick=0.5, **values)[-1]
+    built = _stand(built_c, 40, kick=0.5)[-1]
+    np.testing.assert_allclose(np.asarray(drawn.data.qpos), np.asarray(built.data.qpos), atol=1e-5)
+    if values:  # not vacuous: the value moves the team
+        nominal = _stand(every_c, 40, kick=0.5)[-1]
+        assert np.abs(np.asarray(built.data.qpos) - np.asarray(nominal.data.qpos)).max() > 1e-3
+
+
+def test_a_heavier_payload_and_softer_joints_press_the_team_down(every_c):
+    light = _trunk_heights(every_c, _stand(every_c, 60, payload_mass_range=5.0)).mean()
+    heavy = _trunk_heights(every_c, _stand(every_c, 60, payload_mass_range=30.0)).mean()
+    soft = _trunk_heights(
+        every_c, _stand(every_c, 60, payload_mass_range=30.0, stiffness_scale=0.5)
+    ).mean()
     assert heavy < light - 0.001, (light, heavy)  # 2 mm measured: 80 N m/rad joints
     assert soft < heavy - 0.001, (heavy, soft)
 
 
-@pytest.mark.parametrize(
-    "ranges, scene",
-    [
-        ({"payload_mass_range": (30.0, 30.0)}, {"scene.payload_mass": 30.0}),
-        ({"ground_friction": (1.0, 1.0), "payload_friction": (1.0, 1.0)}, {"friction": 1.0}),
-    ],
-    ids=["payload_mass", "friction"],
-)
-def test_a_fixed_draw_is_the_scene_built_with_that_value(ranges, scene):
-    """A draw means what the scene's own parameter means: a run randomized to
-    one value steps like the scene compiled with it (a kicked team, so that
-    friction matters)."""
-    drawn = _stand(e := _env(**ranges), 40, kick=0.5)
-    built = _stand(quadteam.make_env("straight", backend="mujoco", **scene), 40, kick=0.5)
-    nominal = _stand(_env(), 40, kick=0.5)
-    q_drawn, q_built = np.asarray(drawn.data.qpos), np.asarray(built.data.qpos)
-    np.testing.assert_allclose(q_drawn, q_built, atol=1e-5)
-    assert np.abs(q_built - np.asarray(nominal.data.qpos)).max() > 100 * 1e-5  # not vacuous
-    del e
-
-
-def test_a_weak_motor_is_held_to_its_scaled_torque_limit():
+def test_a_weak_motor_is_held_to_its_scaled_torque_limit(every_c):
     """A step command of 0.25 rad on every joint: the nominal motors exceed
     8 N m, those at a tenth of the 80 N m limit stay within it and move less."""
+    idx = every_c.env.index
 
     def run(scale):
-        env = _env(torque_scale=(scale, scale))
-        c = Compiled(env)
-        state = c.reset_one(jax.random.PRNGKey(0))
-        q0 = np.asarray(state.data.qpos)[env.index.joint_qpos]
-        peak = 0.0
-        for _ in range(5):
-            state = c.step_one(state, jp.full((env.num_agents, 12), 0.5))
-            force = np.asarray(state.data.sensordata)[env.index.actuator_force_sensor]
-            peak = max(peak, float(np.abs(force).max()))
-        moved = np.abs(np.asarray(state.data.qpos)[env.index.joint_qpos] - q0).mean()
-        return peak, float(moved)
+        states = _stand(every_c, 5, action=0.5, torque_scale=scale)
+        force = np.array([np.asarray(s.data.sensordata)[idx.actuator_force_sensor] for s in states])
+        q0 = np.asarray(every_c.reset_one(jax.random.PRNGKey(0)).data.qpos)[idx.joint_qpos]
+        moved = np.abs(np.asarray(states[-1].data.qpos)[idx.joint_qpos] - q0).mean()
+        return float(np.abs(force).max()), float(moved)
 
     peak_weak, moved_weak = run(0.1)
     peak_strong, moved_strong = run(1.0)
@@ -204,27 +214,30 @@ def test_a_weak_motor_is_held_to_its_scaled_torque_limit():
     assert moved_weak < 0.8 * moved_strong  # 0.114 against 0.163 rad measured
 
 
-def test_low_ground_friction_lets_kicked_robots_slide_farther():
+def test_low_ground_friction_lets_kicked_robots_slide_farther(every_c):
+    env = every_c.env
+    start_x = np.asarray(env.config.scene.vertices)[:, 0]
+
     def slide(friction):
-        env = _env(ground_friction=(friction, friction))
-        state = _stand(env, 30, kick=0.8)
-        return float(np.mean(np.asarray(state.data.qpos)[env.index.root_qpos[:, 0]]
-                             - np.asarray(env.config.scene.vertices)[:, 0]))  # fmt: skip
+        state = _stand(every_c, 30, kick=0.8, ground_friction=friction)[-1]
+        return float(np.mean(np.asarray(state.data.qpos)[env.index.root_qpos[:, 0]] - start_x))
 
     assert slide(0.05) > slide(1.5) + 0.02
 
 
-def test_a_shifted_payload_centre_of_mass_loads_the_robots_on_that_side():
+def test_a_shifted_payload_centre_of_mass_loads_the_robots_on_that_side(every_c):
+    ahead = np.asarray(every_c.env.config.scene.vertices)[:, 0] > 0
+
     def front_minus_back(offset):
         """Mean trunk height of the robots ahead of the payload's centre
         minus those behind it, after standing under a 30 kg payload."""
-        env = _env(payload_mass_range=(30.0, 30.0), payload_com_offset=(offset, offset))
-        z = np.asarray(_stand(env, 60).data.qpos)[env.index.root_qpos[:, 2]]
-        ahead = np.asarray(env.config.scene.vertices)[:, 0] > 0
+        states = _stand(every_c, 60, payload_mass_range=30.0, payload_com_offset=offset)
+        z = _trunk_heights(every_c, states)
         return float(z[ahead].mean() - z[~ahead].mean())
 
     assert front_minus_back(0.8) < -0.0005  # the front robots carry more and sink
     assert front_minus_back(-0.8) > 0.0005
+    assert abs(front_minus_back(0.0)) < 1e-5
 
 
 def test_bad_ranges_name_the_field():

@@ -172,7 +172,7 @@ def test_mujoco_c_holds_the_terrain_bank_once_and_steps_each_env_on_its_own_terr
     level = np.arange(n) % 3
     variant = (np.arange(n) * 5) % 6
     keys = jax.random.split(jax.random.PRNGKey(3), n)
-    state = jax.vmap(env.reset)(keys, jp.asarray(level, jp.int32))
+    state = jax.jit(jax.vmap(env.reset))(keys, jp.asarray(level, jp.int32))
     d = jax.device_get(state.data)
     fields = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart")
     qpos, qvel, act, ctrl, warm = (np.asarray(getattr(d, k), np.float64) for k in fields)

@@ -104,7 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="when training ends or is stopped, evaluate the mean policy on MuJoCo C over "
         "this many drawn starts at the low end, middle and high end of the command range "
         "(summaries in RUN/eval/); 0: none (default: the config file's final_eval_episodes, "
-        "else 0)",
+        "else 0; on --resume, what the run was started with)",
     )  # fmt: skip
     p.add_argument(
         "--time-limit", type=float, default=None, metavar="SECONDS",
@@ -326,6 +326,7 @@ def _run(
         last = runner.train(
             env, cfg, run_dir, resume=resume, progress=not args.no_progress,
             time_limit_s=time_limit, init_from=init, notes=notes,
+            run_info={"final_eval_episodes": final_eval},
         )  # fmt: skip
     except runner.RunStorageError as e:
         _exit_now_if_main(f"error: {e}")
@@ -378,7 +379,11 @@ def main(argv: list[str] | None = None) -> dict:
                     scenario_cfg, backend=physics.resolve_backend(args.backend)
                 )
             env = quadteam.make_env(scenario_cfg)
-            final_eval = _final_eval_episodes(args.final_eval)
+            # The evaluation the run was started with, unless --final-eval says otherwise.
+            final_eval = _final_eval_episodes(
+                args.final_eval if args.final_eval is not None
+                else runner.load_run_info(args.resume).get("final_eval_episodes", 0)
+            )  # fmt: skip
             return _run(env, train_cfg, args.resume, True, args, _time_limit(args.time_limit),
                         final_eval=final_eval, notes=notes)  # fmt: skip
 

@@ -556,9 +556,27 @@ class _StopOnSignal:
         return False
 
 
-def save_config(run_dir: Path, scenario: ScenarioConfig, cfg: TrainConfig) -> None:
+def save_config(
+    run_dir: Path, scenario: ScenarioConfig, cfg: TrainConfig, run_info: dict | None = None
+) -> None:
+    """Writes config.json: the scenario, the trainer's config and the ``run``
+    table (what the command line asked of the run beyond training, such as its
+    end-of-run evaluation; kept from the file already there, updated by
+    ``run_info``), so that a resume does what the first command would have."""
     tree = {"scenario": dataclasses.asdict(scenario), "train": dataclasses.asdict(cfg)}
+    run = {**load_run_info(run_dir), **(run_info or {})}
+    if run:
+        tree["run"] = run
     atomic_write_text(run_dir / CONFIG_FILE, json.dumps(tree, indent=2) + "\n")
+
+
+def load_run_info(run_dir: Path) -> dict:
+    """config.json's ``run`` table ({} where there is none or no readable file)."""
+    try:
+        run = json.loads((Path(run_dir) / CONFIG_FILE).read_text()).get("run", {})
+    except (OSError, ValueError, AttributeError):
+        return {}
+    return run if isinstance(run, dict) else {}
 
 
 def load_config(run_dir: Path) -> tuple[ScenarioConfig, TrainConfig]:
@@ -669,6 +687,7 @@ def train(
     time_limit_s: float | None = None,
     init_from: WarmStart | None = None,
     notes: tuple[str, ...] = (),
+    run_info: dict | None = None,
 ) -> dict[str, Any]:
     """Trains to ``cfg.num_iterations``; returns the last logged metrics.
 
@@ -682,7 +701,8 @@ def train(
     before anything is compiled or written.  ``init_from`` starts a new run
     from another run's policy (:class:`WarmStart`); a resumed run has it in
     its checkpoints.  ``notes`` are printed once config.json is written (what a
-    resume changes: said only once it is so).
+    resume changes: said only once it is so).  ``run_info`` goes into
+    config.json's ``run`` table (:func:`save_config`).
     """
     if resume and init_from is not None:
         raise ValueError("init_from starts a new run; a resumed run continues its checkpoint")
@@ -690,7 +710,8 @@ def train(
     lock = claim(run_dir)
     try:
         with _StopOnSignal() as stop:
-            last = _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from, notes)
+            last = _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from,
+                          notes, run_info)  # fmt: skip
     except OSError as e:
         if isinstance(e, RunStorageError) or e.errno not in _STORAGE_ERRNOS:
             raise
@@ -708,7 +729,7 @@ def train(
 
 
 def _train(
-    env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from, notes=()
+    env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from, notes=(), run_info=None
 ) -> dict[str, Any]:
     if not resume and (found := _holds_a_run(run_dir)):
         raise FileExistsError(
@@ -721,7 +742,7 @@ def _train(
     if init_from is not None:  # before anything is written: a refusal leaves nothing
         init_from.check(env, cfg, trainer)
     # On resume too: config.json records what the run continues with.
-    save_config(run_dir, env.config, cfg)
+    save_config(run_dir, env.config, cfg, run_info)
     for note in notes:
         print(note, flush=True)
     if not resume:  # a fresh run's own record only (not one left by a refused start)

@@ -15,6 +15,8 @@ ARGS   ?=
 BATCH  ?= 64
 STEPS  ?= 50
 BACKENDS ?= mujoco mjx
+# The nominal world and the randomized one (pushes, noise, drawn models) side by side.
+SCENARIOS ?= straight straight-robust
 BENCH_ARGS ?=
 
 .PHONY: setup test test-fast lint format train bench clean
@@ -30,7 +32,8 @@ $(STAMP): pyproject.toml requirements.lock
 # Two workers (one per core of a 2-core machine; compiling is single-threaded),
 # tests grouped so each expensive fixture is built once (tests/conftest.py).
 TEST_WORKERS ?= 2
-PYTEST := $(PY) -m pytest -x -q -n $(TEST_WORKERS) --dist loadgroup
+PYTEST_ARGS ?=
+PYTEST := $(PY) -m pytest -x -q -n $(TEST_WORKERS) --dist loadgroup $(PYTEST_ARGS)
 
 test: setup
 	$(PYTEST) tests
@@ -51,7 +54,7 @@ train: setup
 	$(PY) -m train.train --config $(CONFIG) $(ARGS)
 
 bench: setup
-	$(PY) -m quadteam.benchmark --backend $(BACKENDS) --batch $(BATCH) --steps $(STEPS) $(BENCH_ARGS) --out bench/results/bench.local.json
+	$(PY) -m quadteam.benchmark --scenario $(SCENARIOS) --backend $(BACKENDS) --batch $(BATCH) --steps $(STEPS) $(BENCH_ARGS) --out bench/results/bench.local.json
 
 clean:
 	rm -rf $(VENV) .pytest_cache

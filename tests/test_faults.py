@@ -562,3 +562,21 @@ def test_sigkill_during_a_checkpoint_save_resumes_from_the_previous_one(tmp_path
     train_cli.main(["--resume", str(run_dir), "--num_iterations", str(latest + 2), "--no-progress"])
     assert _iterations(run_dir) == list(range(1, latest + 3))
     _assert_policy_loads(run_dir)
+
+
+def test_a_second_run_in_one_process_reuses_the_compiled_iteration(tmp_path):
+    """The CLI keeps the environment of an equal config and the runner the
+    compiled iteration of the same program for it: a second in-process run
+    (a notebook, a chain, this suite) does not compile again.  (That the
+    reused program computes the same is test_runner's resumed-equals-whole.)"""
+    from quadteam.ppo import runner
+
+    train_cli.main([*TINY, "--num_iterations", "1", "--run-dir", str(tmp_path / "a")])
+    before = dict(runner._COMPILED)
+    train_cli.main([*TINY, "--num_iterations", "2", "--run-dir", str(tmp_path / "b")])
+    assert runner._COMPILED.keys() == before.keys()
+    assert all(runner._COMPILED[k][1] is before[k][1] for k in before)
+    # Another program (a wider network) is compiled anew.
+    train_cli.main([*TINY, "--hidden", "16,16", "--num_iterations", "1",
+                    "--run-dir", str(tmp_path / "c")])  # fmt: skip
+    assert len(runner._COMPILED.keys() - before.keys()) == 1

@@ -288,6 +288,21 @@ def _exit_now_if_main(message: str) -> None:
     os._exit(1)
 
 
+_ENVS: dict = {}
+
+
+def _env(scenario_cfg):
+    """The environment of ``scenario_cfg``; the one already built in this process
+    for an equal config (the last two kept), so that a second run in one process
+    (a notebook, a chain, the test suite) reuses its compiled training iteration
+    (:func:`quadteam.ppo.runner.compile_iteration`)."""
+    env = _ENVS.pop(scenario_cfg, None) or quadteam.make_env(scenario_cfg)
+    _ENVS[scenario_cfg] = env  # the newest last
+    while len(_ENVS) > 2:
+        _ENVS.pop(next(iter(_ENVS)))
+    return env
+
+
 def _final_eval_episodes(value) -> int:
     """The end-of-run evaluation's episodes (0: none), or ValueError naming it."""
     if value is None:
@@ -378,7 +393,7 @@ def main(argv: list[str] | None = None) -> dict:
                 scenario_cfg = dataclasses.replace(
                     scenario_cfg, backend=physics.resolve_backend(args.backend)
                 )
-            env = quadteam.make_env(scenario_cfg)
+            env = _env(scenario_cfg)
             # The evaluation the run was started with, unless --final-eval says otherwise.
             final_eval = _final_eval_episodes(
                 args.final_eval if args.final_eval is not None
@@ -423,7 +438,7 @@ def main(argv: list[str] | None = None) -> dict:
         backend = given[0] if given else None
         # Recorded resolved in config.json: the run says which physics trained it.
         env_overrides["backend"] = physics.resolve_backend(backend or "auto")
-        env = quadteam.make_env(load_scenario(scenario, **env_overrides))
+        env = _env(load_scenario(scenario, **env_overrides))
         init = None
         init_from = args.init_from or file_cfg.get("init_from")  # the config's: a chain
         if init_from is not None:

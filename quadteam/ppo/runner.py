@@ -20,6 +20,7 @@ at the end of its iteration with a checkpoint (:class:`TrainingInterrupted`).
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import dataclasses
 import errno
@@ -35,6 +36,7 @@ import signal
 import sys
 import threading
 import time
+import weakref
 import zipfile
 import zlib
 from pathlib import Path
@@ -728,6 +730,35 @@ def train(
     return last
 
 
+# Compiled training iterations of this process, by the environment they step
+# and the program's text (at most _COMPILED_MAX).  XLA's persistent cache
+# keeps no program that calls back to the host, which every MuJoCo C step
+# does, so each training in one process (a notebook, a chain of runs, a test
+# session) would compile the same program again (10-15 s on 2 cores).  A
+# compiled program's callbacks step the physics of the environment it was
+# lowered with: it is reused only for that same environment object (held
+# weakly), whose identical text guarantees the same computation.
+_COMPILED: collections.OrderedDict = collections.OrderedDict()
+_COMPILED_MAX = 4
+
+
+def compile_iteration(trainer, template, env):
+    """``trainer.iteration`` compiled for ``template``'s layout, or this
+    process's earlier compile of the same program for the same ``env``."""
+    lowered = trainer.iteration.lower(template)
+    text = hashlib.sha256(lowered.as_text().encode()).hexdigest()
+    key = (id(env), str(jax.tree.structure(template)), text)
+    hit = _COMPILED.get(key)
+    if hit is not None and hit[0]() is env:
+        _COMPILED.move_to_end(key)
+        return hit[1]
+    compiled = lowered.compile()
+    _COMPILED[key] = (weakref.ref(env), compiled)
+    while len(_COMPILED) > _COMPILED_MAX:
+        _COMPILED.popitem(last=False)
+    return compiled
+
+
 def _train(
     env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from, notes=(), run_info=None
 ) -> dict[str, Any]:
@@ -781,7 +812,7 @@ def _train(
             print(f"compiling the training iteration ({env.backend} physics; about 10-90 s "
                   "on a CPU)...", flush=True)  # fmt: skip
         t0 = time.perf_counter()
-        compiled = trainer.iteration.lower(template).compile()
+        compiled = compile_iteration(trainer, template, env)
         compile_s = time.perf_counter() - t0
     except BaseException:
         mgr.close()  # an open manager left to the interpreter's exit dies in tracebacks

@@ -25,8 +25,10 @@ setup: $(STAMP)
 
 $(STAMP): pyproject.toml requirements.lock
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c requirements.lock -e '.[dev]'
+	$(PY) -m pip install -q --no-compile --upgrade pip
+	# --no-compile: Python compiles what it imports on first use, not every file
+	# of every package at install (a fresh .venv: 45 s instead of 75 s).
+	$(PY) -m pip install -q --no-compile -c requirements.lock -e '.[dev]'
 	touch $(STAMP)
 
 # Two workers (one per core of a 2-core machine; compiling is single-threaded),

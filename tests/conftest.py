@@ -72,6 +72,18 @@ def flat_mjx():
     return Compiled(quadteam.make_env("straight", backend="mjx"))
 
 
+@pytest.fixture(scope="session")
+def flat_c():
+    """The straight scenario on MuJoCo C."""
+    return Compiled(quadteam.make_env("straight", backend="mujoco"))
+
+
+@pytest.fixture(scope="session", params=["mjx", "mujoco"])
+def flat(request):
+    """The straight scenario (a plane) on both backends: `make bench`'s default world."""
+    return request.getfixturevalue("flat_mjx" if request.param == "mjx" else "flat_c")
+
+
 # Every randomized quantity (tests/test_randomize.py's ranges) on both backends.
 RANDOMIZED = {
     "randomize.payload_mass_range": (5.0, 30.0),
@@ -126,7 +138,7 @@ def _group(item) -> str:
     module = item.module.__name__
     if module == "test_runner":
         return "runner-mjx" if params.get("runs") == "mjx" else "test_runner"
-    if params.get("rough") == "mjx" or MJX_ENV_FIXTURES & set(item.fixturenames):
+    if "mjx" in (params.get("rough"), params.get("flat")) or MJX_ENV_FIXTURES & set(item.fixturenames):
         return "mjx-env"
     return module
 

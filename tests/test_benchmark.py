@@ -5,20 +5,20 @@ import pytest
 from quadteam import benchmark
 
 
-def test_measure_env_reports_compile_and_throughput(rough):
-    r = benchmark.measure_env(rough.env, batch=2, steps=3, repeats=1)
+def test_measure_env_reports_compile_and_throughput(flat):
+    r = benchmark.measure_env(flat.env, batch=2, steps=3, repeats=1)
     assert r["finite"]
     assert r["compile_step_scan_s"] > 0 and r["env_steps_per_s"] > 0
     assert r["physics_steps_per_s"] == pytest.approx(4 * r["env_steps_per_s"])
 
 
-def test_measure_physics_reports_the_limit(rough):
-    r = benchmark.measure_physics(rough.env, batch=2, steps=2, repeats=1)
+def test_measure_physics_reports_the_limit(flat):
+    r = benchmark.measure_physics(flat.env, batch=2, steps=2, repeats=1)
     assert r["finite"] and r["physics_steps_per_s"] == pytest.approx(4 * r["env_steps_per_s"])
 
 
-def test_measure_mujoco_c_on_all_cores(rough):
-    r = benchmark.measure_mujoco_c(rough.env, batch=4, steps=2, threads=2)
+def test_measure_mujoco_c_on_all_cores(rough_c):
+    r = benchmark.measure_mujoco_c(rough_c.env, batch=4, steps=2, threads=2)
     assert r["finite"] and r["env_steps_per_s"] > 0 and r["threads"] == 2
 
 

@@ -391,23 +391,26 @@ def test_a_config_file_can_chain_runs_with_init_from_and_run_dir(finished, tmp_p
     )
 
 
-def test_a_resumed_run_evaluates_itself_as_it_was_started_to(tmp_path, monkeypatch):
+def test_a_resumed_run_evaluates_itself_as_it_was_started_to(finished, tmp_path, monkeypatch):
     """The end-of-run evaluation a run was started with (a config file's
     final_eval_episodes, or --final-eval) is in config.json's run table, and a
     --resume without the flag does it too: a recipe run killed and resumed
-    still ends with its verdict.  The first run's evaluation is real (one
-    episode at each of the three speeds, the summaries in RUN/eval/)."""
+    still ends with its verdict.  Then the evaluation itself: one episode at
+    each end and the middle of the command range, summaries in RUN/eval/."""
     run_dir = tmp_path / "run"
-    at = TINY.index("--final-eval")
-    argv = TINY[:at] + TINY[at + 2 :]
-    train_cli.main([*argv, "--final-eval", "1", "--num_iterations", "1", "--run-dir", str(run_dir)])
-    assert runner.load_run_info(run_dir) == {"final_eval_episodes": 1}
+    shutil.copytree(finished, run_dir)
+    assert runner.load_run_info(run_dir) == {"final_eval_episodes": 0}  # TINY's --final-eval 0
+    scenario, cfg = runner.load_config(run_dir)
+    runner.save_config(run_dir, scenario, cfg, {"final_eval_episodes": 1})  # as if started so
+    asked = []
+    with monkeypatch.context() as m:
+        m.setattr(train_cli, "_final_eval", lambda run, episodes: asked.append(episodes))
+        train_cli.main(["--resume", str(run_dir), "--num_iterations", "3", "--no-progress"])
+    assert asked == [1]
+    assert runner.load_run_info(run_dir) == {"final_eval_episodes": 1}  # kept by the rewrite
+    assert runner.load_config(run_dir)[1].num_iterations == 3
+
+    train_cli._final_eval(run_dir, 1)
     summaries = sorted((run_dir / "eval").glob("*.json"))
     speeds = sorted(json.loads(p.read_text())["command"]["forward_speed"] for p in summaries)
     assert speeds == [0.5, 0.75, 1.0] and all("_n1_" in p.name for p in summaries)
-
-    asked = []
-    monkeypatch.setattr(train_cli, "_final_eval", lambda run, episodes: asked.append(episodes))
-    train_cli.main(["--resume", str(run_dir), "--num_iterations", "2", "--no-progress"])
-    assert asked == [1]
-    assert runner.load_run_info(run_dir) == {"final_eval_episodes": 1}

@@ -346,6 +346,11 @@ def main(argv: list[str] | None = None) -> dict:
         "--training", type=int, default=0, metavar="NUM_ENVS",
         help="also time PPO iterations of the three layouts and brax's stock PPO",
     )  # fmt: skip
+    p.add_argument(
+        "--layouts", nargs="+", default=None, metavar="LAYOUT",
+        help="--training's layouts (default: every layout and brax's PPO for the first "
+        "scenario, the decentralized layout for the others); named, no brax row",
+    )  # fmt: skip
     p.add_argument("--unroll", type=int, default=25, help="unroll length of --training")
     p.add_argument("--minibatches", type=int, default=4, help="minibatches of --training")
     p.add_argument(
@@ -358,6 +363,11 @@ def main(argv: list[str] | None = None) -> dict:
             p.error(f"--batch {b}: must be at least 1")
     if args.steps < 1:
         p.error(f"--steps {args.steps}: must be at least 1")
+    from quadteam.ppo.networks import LAYOUTS
+
+    for layout in args.layouts or ():
+        if layout not in LAYOUTS:
+            p.error(f"--layouts {layout}: unknown; choose from {', '.join(LAYOUTS)}")
 
     backends = list(dict.fromkeys(physics.resolve_backend(b) for b in args.backend))
     try:
@@ -416,10 +426,11 @@ def main(argv: list[str] | None = None) -> dict:
     if args.training:
         result["training"] = []
         for (scenario, _), env in envs.items():
-            first = scenario == args.scenario[0]
+            first = scenario == args.scenario[0] and args.layouts is None
+            layouts = args.layouts or (None if first else ("decentralized",))
             _training_rows(
                 env, args.training, args.unroll, args.minibatches, result["training"], save,
-                layouts=None if first else ("decentralized",), brax=first,
+                layouts=layouts, brax=first,
             )  # fmt: skip
     save()
     if args.out:

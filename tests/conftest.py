@@ -138,7 +138,8 @@ def _group(item) -> str:
     module = item.module.__name__
     if module == "test_runner":
         return "runner-mjx" if params.get("runs") == "mjx" else "test_runner"
-    if "mjx" in (params.get("rough"), params.get("flat")) or MJX_ENV_FIXTURES & set(item.fixturenames):
+    on_mjx = "mjx" in (params.get("rough"), params.get("flat"))  # a both-backends fixture's
+    if on_mjx or MJX_ENV_FIXTURES & set(item.fixturenames):
         return "mjx-env"
     return module
 

@@ -41,6 +41,13 @@ def test_brax_stock_ppo_runs_on_the_team_env(rough_c):
     assert len(r["sps_per_epoch"]) == 3 and r["env_steps_per_s"] > 0
 
 
-def test_bad_arguments_are_refused():
-    with pytest.raises(SystemExit):
-        benchmark.main(["--batch", "0"])
+def test_bad_arguments_are_refused(capsys):
+    cases = (
+        (["--batch", "0"], "--batch 0"),
+        (["--layouts", "ring"], "--layouts ring: unknown"),
+        (["--scenario", "straight", "moon"], "scenario='moon' is unknown"),
+    )
+    for argv, said in cases:
+        with pytest.raises(SystemExit):
+            benchmark.main(argv)
+        assert said in capsys.readouterr().err

@@ -172,21 +172,15 @@ def export(run_dir: Path, out_dir: Path | None = None) -> dict[str, Any]:
     """Writes one ``robot_<i>.onnx`` per robot and ``team.json`` to ``out_dir``
     (default ``run_dir/onnx``); returns the description.  The centralized
     layout is one network for the team: ``team.onnx``, 48 outputs."""
-    from quadteam.config import ScenarioConfig, from_dict
-    from quadteam.ppo.runner import CONFIG_FILE, POLICY_FILE, read_policy_arrays
+    from quadteam.ppo.runner import POLICY_FILE, load_config, read_policy_arrays
     from quadteam.scene import STANDING_POSE
 
     run_dir = Path(run_dir)
     out_dir = Path(out_dir) if out_dir is not None else run_dir / "onnx"
-    config_path = run_dir / CONFIG_FILE
-    if not config_path.is_file():
-        raise FileNotFoundError(f"{run_dir} is not a run directory ({CONFIG_FILE} missing)")
-    tree = json.loads(config_path.read_text())
-    from quadteam.ppo.runner import _upgrade
-
-    _upgrade(tree)
-    scenario = from_dict(ScenarioConfig, tree["scenario"])
-    layout = tree["train"]["layout"]
+    # Read and checked as every CLI reads a run: a damaged config.json is one
+    # line naming it (a file without its "train" table was a KeyError here).
+    scenario, train_cfg = load_config(run_dir)
+    layout = train_cfg.layout
     arrays = read_policy_arrays(run_dir / POLICY_FILE)
     n = scenario.scene.num_agents
     mean, var = arrays["normalizer/mean"], arrays["normalizer/var"]

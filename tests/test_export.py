@@ -69,3 +69,8 @@ def test_export_refuses_what_is_no_run(tmp_path):
     (tmp_path / "policy.npz").write_bytes(b"")
     with pytest.raises(ValueError, match="not a readable policy file"):
         export(tmp_path)
+    # A config.json without its train table (the fault sweep's
+    # export_config_wrongfields was a KeyError traceback): one line naming it.
+    (tmp_path / "config.json").write_text('{"scenario": {}}')
+    with pytest.raises(SystemExit, match="config.json is not a usable run config"):
+        export_cli.main([str(tmp_path)])

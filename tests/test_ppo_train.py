@@ -66,13 +66,14 @@ def test_decentralized_agents_are_independent():
         total, _ = losses.ppo_loss(jax.tree.map(lambda v: v * mask, x), 0.2, 0.5, 0.0)
         return total
 
-    grads = jax.grad(loss_of)(params, 1)
+    # Jitted: eagerly each gradient dispatched some hundred small compiles.
+    grads = jax.jit(jax.grad(loss_of), static_argnums=1)(params, 1)
     for leaf in jax.tree.leaves(grads):
         assert float(jp.abs(leaf[1]).sum()) > 0
         for j in (0, 2, 3):
             assert float(jp.abs(leaf[j]).max()) == 0.0
     # The full update: every agent's tree moves its own way.
-    full = jax.grad(lambda p: sum(loss_of(p, a) for a in range(4)))(params)
+    full = jax.jit(jax.grad(lambda p: sum(loss_of(p, a) for a in range(4))))(params)
     updated = jax.tree.map(lambda p, g: p - 0.1 * g, params, full)
     kernel = updated["policy"]["mlp"]["params"]["Dense_0"]["kernel"]
     assert float(jp.abs(kernel[0] - kernel[1]).max()) > 1e-4
@@ -313,3 +314,33 @@ def test_noise_schedule_holds_the_acting_std_under_its_ceiling():
 def test_bad_noise_schedule_names_the_field(fields):
     with pytest.raises(ValueError, match="std_anneal"):
         TrainConfig(**fields)
+
+
+def test_the_compile_key_clears_only_what_the_iteration_never_reads():
+    """runner.compile_iteration reuses a compiled iteration for configs of one
+    ``iteration_key``.  Changing a field the key clears leaves the traced
+    program the same; the schedule's length is kept where the noise schedule
+    reads it, and then changes the program."""
+    from quadteam.ppo.train import _HOST_ONLY_FIELDS, iteration_key
+
+    env = PointTeam()
+    base = dataclasses.replace(SMALL, num_envs=8, std_anneal_to=0.0)
+    state = make_train(env, base).init(jax.random.PRNGKey(0))
+
+    def program(cfg):
+        return str(make_train(env, cfg).iteration.trace(state).jaxpr)
+
+    reference = program(base)
+    changed = {"seed": 7, "checkpoint_every": 3, "keep_checkpoints": 9, "log_every": 5,
+               "random_initial_step": False, "num_iterations": 40}  # fmt: skip
+    assert set(changed) == {*_HOST_ONLY_FIELDS, "num_iterations"}
+    for field, value in changed.items():
+        cfg = dataclasses.replace(base, **{field: value})
+        assert iteration_key(cfg) == iteration_key(base), field
+        assert program(cfg) == reference, field
+    annealed = dataclasses.replace(base, std_anneal_to=0.1, num_iterations=10)
+    longer = dataclasses.replace(annealed, num_iterations=40)
+    assert iteration_key(longer) != iteration_key(annealed)
+    assert program(longer) != program(annealed)
+    wider = dataclasses.replace(base, network=NetworkConfig(hidden=(16, 16)))
+    assert iteration_key(wider) != iteration_key(base)

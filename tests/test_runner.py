@@ -9,8 +9,6 @@ training states.
 import hashlib
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import jax
@@ -34,20 +32,6 @@ ARGS = [
 
 
 _PAIRS: dict[str, tuple[Path, Path]] = {}
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def _train_in_child(argv: list[str]) -> None:
-    """``python -m train.train ARGV`` in a fresh process.  For MJX: a fresh
-    process lowers the training iteration to the same program every time,
-    so the second and third runs load the first one's compile from the
-    suite's persistent cache (in one process a second lowering numbers its
-    functions differently and misses it).  Measured on 2 cores busy with a
-    training: compiles of 61, 61 and 57 s in one process; 86, 24 and 26 s in
-    three."""
-    done = subprocess.run([sys.executable, "-m", "train.train", *argv], cwd=ROOT,
-                          capture_output=True, text=True)  # fmt: skip
-    assert done.returncode == 0, (done.returncode, done.stdout[-2000:], done.stderr[-4000:])
 
 
 def _pair(tmp_path_factory, backend: str) -> tuple[Path, Path]:
@@ -57,7 +41,10 @@ def _pair(tmp_path_factory, backend: str) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp(f"runs-{backend}")
     whole, cut = root / "whole", root / "cut"
     args = [*ARGS, "--backend", backend]
-    train = _train_in_child if backend == "mjx" else train_cli.main
+    # In this process under both backends: the three runs lower one program,
+    # which the runner compiles once (runner.compile_iteration).  Measured on
+    # 2 quiet cores, MJX: three child processes 102 s (compiles of 86, 24, 26 s).
+    train = train_cli.main
     train([*args, "--num_iterations", "4", "--run-dir", str(whole)])
     # Stopped by its time limit after the first iteration (checkpointed there).
     train([*args, "--num_iterations", "4", "--time-limit", "0", "--run-dir", str(cut)])

@@ -50,7 +50,7 @@ from quadteam.config import ScenarioConfig, from_dict
 from quadteam.env import TeamEnv
 from quadteam.fileio import atomic_savez_compressed, atomic_write_text, remove_stray_temporaries
 from quadteam.ppo import checkpoint
-from quadteam.ppo.train import TrainConfig, TrainState, make_train
+from quadteam.ppo.train import TrainConfig, TrainState, iteration_key, make_train
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.jsonl"
@@ -730,14 +730,18 @@ def train(
     return last
 
 
-# Compiled training iterations of this process, by the environment they step
-# and the program's text (at most _COMPILED_MAX).  XLA's persistent cache
-# keeps no program that calls back to the host, which every MuJoCo C step
-# does, so each training in one process (a notebook, a chain of runs, a test
-# session) would compile the same program again (10-15 s on 2 cores).  A
-# compiled program's callbacks step the physics of the environment it was
-# lowered with: it is reused only for that same environment object (held
-# weakly), whose identical text guarantees the same computation.
+# Compiled training iterations of this process (at most _COMPILED_MAX).
+# XLA's persistent cache keeps no program that calls back to the host, which
+# every MuJoCo C step does, and it misses a second lowering in one process of
+# an MJX iteration (JAX numbers and shares the lowered functions differently),
+# so each training in one process (a notebook, a chain of runs, a test
+# session) would trace and compile the same program again: 10-15 s on 2 cores
+# under MuJoCo C, 40-50 s under MJX.  The program is a function of the
+# environment and the config alone (``make_train(env, cfg)``; the environment
+# is not changed after it is built), so the key is the environment object
+# (held weakly: a compiled program's callbacks step that object's physics),
+# the config less its host-only fields (``train.iteration_key``), and the
+# state's layout (tree, shapes, dtypes, shardings).
 _COMPILED: collections.OrderedDict = collections.OrderedDict()
 _COMPILED_MAX = 4
 
@@ -745,17 +749,19 @@ _COMPILED_MAX = 4
 def compile_iteration(trainer, template, env):
     """``trainer.iteration`` compiled for ``template``'s layout, or this
     process's earlier compile of the same program for the same ``env``."""
-    lowered = trainer.iteration.lower(template)
-    text = hashlib.sha256(lowered.as_text().encode()).hexdigest()
-    key = (id(env), str(jax.tree.structure(template)), text)
-    hit = _COMPILED.get(key)
+    leaves, tree = jax.tree.flatten(template)
+    layout = tuple((x.shape, x.dtype, getattr(x, "sharding", None)) for x in leaves)
+    cfg = None if trainer.cfg is None else iteration_key(trainer.cfg)
+    key = (id(env), cfg, tree, layout, jax.config.jax_enable_x64)
+    hit = _COMPILED.get(key) if cfg is not None else None
     if hit is not None and hit[0]() is env:
         _COMPILED.move_to_end(key)
         return hit[1]
-    compiled = lowered.compile()
-    _COMPILED[key] = (weakref.ref(env), compiled)
-    while len(_COMPILED) > _COMPILED_MAX:
-        _COMPILED.popitem(last=False)
+    compiled = trainer.iteration.lower(template).compile()
+    if cfg is not None:
+        _COMPILED[key] = (weakref.ref(env), compiled)
+        while len(_COMPILED) > _COMPILED_MAX:
+            _COMPILED.popitem(last=False)
     return compiled
 
 

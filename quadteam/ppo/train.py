@@ -303,6 +303,26 @@ class Trainer(NamedTuple):
     nets: TeamNetworks
     init_opt: Callable[[dict], Any]
     """The optimizer's fresh state for a parameter tree."""
+    cfg: TrainConfig | None = None
+    """The config it was built from: with the environment, all that decides
+    ``iteration``'s program (:func:`iteration_key`)."""
+
+
+# TrainConfig fields the jitted iteration never reads: they steer the host's
+# loop (checkpoints, logging) or only ``init``.
+_HOST_ONLY_FIELDS = ("seed", "checkpoint_every", "keep_checkpoints", "log_every",
+                     "random_initial_step")  # fmt: skip
+
+
+def iteration_key(cfg: TrainConfig) -> TrainConfig:
+    """``cfg`` with the fields that do not change the iteration's program
+    cleared: two configs of one key build the same program for one
+    environment.  ``num_iterations`` enters it only through the noise
+    schedule (:func:`std_ceiling`)."""
+    cleared = {f: getattr(TrainConfig, f) for f in _HOST_ONLY_FIELDS}
+    if cfg.std_anneal_to <= 0:
+        cleared["num_iterations"] = TrainConfig.num_iterations
+    return dataclasses.replace(cfg, **cleared)
 
 
 def make_train(env: Any, cfg: TrainConfig) -> Trainer:
@@ -345,14 +365,14 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
 
     def init(key: jax.Array) -> TrainState:
         key, key_params, key_envs = jax.random.split(key, 3)
-        params = nets.init(key_params)
+        params, opt_state = jax.jit(fresh_learners)(key_params)
         env_keys = jax.random.split(key_envs, cfg.num_envs)
         env_state = jax.jit(jax.vmap(env.reset))(env_keys)
         if cfg.random_initial_step:
             env_state = _spread_episodes(env, env_state, jax.random.fold_in(key_envs, 1))
         state = TrainState(
             params=params,
-            opt_state=optimizer.init(params),
+            opt_state=opt_state,
             normalizer=init_stats((env.num_agents, env.observation_size)),
             env_state=env_state,
             episodes=init_episode_stats(cfg.num_envs),
@@ -360,6 +380,13 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
             iteration=jp.zeros((), jp.int32),
         )
         return shard(state)
+
+    def fresh_learners(key: jax.Array):
+        # One program, not op by op: run eagerly, the vmapped flax init and
+        # Adam's state dispatched ~70 small compiles (3 s of a 17 s CLI run
+        # on 2 cores).
+        params = nets.init(key)
+        return params, optimizer.init(params)
 
     def loss_fn(params, stats, batch):
         obs_n = preprocessor(stats, cfg.normalize_observations)(batch["obs"])
@@ -482,7 +509,7 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         )
         return new_state, metrics
 
-    return Trainer(init, jax.jit(iteration, donate_argnums=0), shard, nets, optimizer.init)
+    return Trainer(init, jax.jit(iteration, donate_argnums=0), shard, nets, optimizer.init, cfg)
 
 
 def _spread_episodes(env: Any, env_state: Any, key: jax.Array) -> Any:

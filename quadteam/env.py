@@ -575,6 +575,27 @@ def make_env(scenario: str | ScenarioConfig = "straight", **overrides: Any) -> T
     return TeamEnv(load_scenario(scenario, **overrides))
 
 
+# Environments built in this process, by their config (the newest last).
+_BUILT: dict = {}
+_BUILT_MAX = 3
+
+
+def shared_env(config: ScenarioConfig) -> TeamEnv:
+    """The environment of ``config``: the one already built in this process for
+    an equal config (the last three kept), or a new one.  A second training or
+    evaluation of one world in a process (a notebook, a chain of runs, a sweep,
+    the test suite) then reuses what was compiled for it: the runner's
+    training iteration (:func:`quadteam.ppo.runner.compile_iteration`), the
+    evaluation's rollout (:func:`quadteam.evaluate.evaluate`).  A TeamEnv is
+    not changed after it is built (``use_terrain`` only sets the model the
+    video renders)."""
+    env = _BUILT.pop(config, None) or TeamEnv(config)
+    _BUILT[config] = env
+    while len(_BUILT) > _BUILT_MAX:
+        _BUILT.pop(next(iter(_BUILT)))
+    return env
+
+
 def mujoco_data_like(env: TeamEnv, state: State) -> mujoco.MjData:
     """A MuJoCo C ``MjData`` holding an (unbatched) env state's qpos, qvel, ctrl.
 

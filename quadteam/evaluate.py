@@ -11,9 +11,11 @@ forward speed and yaw rate ``[T, N]``, each agent's joint angles
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import os
+import weakref
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +31,7 @@ from quadteam.config import (
     load_scenario,
     override_scenario,
 )
-from quadteam.env import TeamEnv
+from quadteam.env import TeamEnv, shared_env
 from quadteam.fileio import atomic_path, atomic_savez_compressed, atomic_write_text
 from quadteam.ppo import runner
 from quadteam.ppo.normalizer import preprocessor
@@ -155,7 +157,7 @@ def eval_env(run_dir: Path, ec: EvalConfig) -> TeamEnv:
         overrides["randomize.ground_friction"] = (ec.ground_friction, ec.ground_friction)
     if ec.payload_com_offset:
         overrides["randomize.payload_com_offset"] = (ec.payload_com_offset,) * 2
-    return TeamEnv(override_scenario(base, **overrides))
+    return shared_env(override_scenario(base, **overrides))
 
 
 def evaluate(
@@ -174,11 +176,10 @@ def evaluate(
     writable_dir(out_dir)
     env = eval_env(run_dir, ec)
     nets = make_networks(env, train_cfg)
-    params, stats = runner.load_policy(run_dir, nets.init(jax.random.PRNGKey(0)))
+    # A template of the network's shapes, made as one program (eager: ~70 compiles).
+    params, stats = runner.load_policy(run_dir, jax.jit(nets.init)(jax.random.PRNGKey(0)))
     stats = jax.tree.map(jp.asarray, stats)
-    prep = preprocessor(stats, train_cfg.normalize_observations)
-    policy = make_policy(nets, params, prep, deterministic=ec.deterministic)
-    traj = _rollout(env, policy, ec)
+    traj = _rollout(env, nets, train_cfg.normalize_observations, params, stats, ec)
 
     dt = env.dt
     alive = traj["alive"]
@@ -446,18 +447,31 @@ def agent_yaw_error(qpos: jax.Array, idx) -> jax.Array:
     return rewards.yaw_error(payload_yaw, agent_yaw)
 
 
-def _rollout(env: TeamEnv, policy, ec: EvalConfig) -> dict[str, np.ndarray]:
-    n, steps = ec.episodes, env.config.episode_length
-    keys = jax.random.split(jax.random.PRNGKey(ec.seed), n)
-    level = jp.full(n, env.config.terrain.initial_level, jp.int32)
-    state = jax.jit(jax.vmap(env.reset))(keys, level)
-    idx = env.index
-    events = [k for k in state.metrics if k.startswith("event/") and k != "event/truncation"]
-    ec_key = jax.random.PRNGKey(ec.seed + 1)
-    env.use_terrain(int(state.info["level"][0]), int(state.info["variant"][0]))  # for the video
+# The compiled rollouts of this process (at most _ROLLOUTS_MAX): a reset and
+# a run for each environment object (held weakly: under MuJoCo C the program
+# steps that object's physics), network and episode count.  The policy's
+# parameters are arguments, not constants, so another policy of the same
+# network (the runs of a comparison, a seed's checkpoints), another seed or a
+# second evaluation of one world reuses them: a MuJoCo C rollout compiles in
+# 3-5 s on 2 cores, an MJX one in 30-60 s.
+_ROLLOUTS: collections.OrderedDict = collections.OrderedDict()
+_ROLLOUTS_MAX = 4
 
-    @jax.jit
-    def run(state):
+
+def _rollout_program(env: TeamEnv, nets, normalize: bool, deterministic: bool, n: int):
+    """``(reset(keys, level), run(params, stats, state, keys))``, jitted, for ``env``."""
+    net = (nets.layout.name, nets.num_agents, nets.obs_size, nets.action_size, nets.cfg)
+    key = (id(env), net, normalize, deterministic, n)
+    hit = _ROLLOUTS.get(key)
+    if hit is not None and hit[0]() is env:
+        _ROLLOUTS.move_to_end(key)
+        return hit[1]
+    idx = env.index
+
+    def run(params, stats, state, keys):
+        policy = make_policy(nets, params, preprocessor(stats, normalize), deterministic)
+        events = [k for k in state.metrics if k.startswith("event/") and k != "event/truncation"]
+
         def body(carry, key):
             state, alive = carry
             action, _ = policy(state.obs, key)
@@ -475,12 +489,27 @@ def _rollout(env: TeamEnv, policy, ec: EvalConfig) -> dict[str, np.ndarray]:
             }
             return (nxt, out["alive"]), out
 
-        _, out = jax.lax.scan(body, (state, jp.ones(n)), jax.random.split(ec_key, steps))
+        _, out = jax.lax.scan(body, (state, jp.ones(n)), keys)
         return out
 
-    out = jax.device_get(run(state))
+    program = (jax.jit(jax.vmap(env.reset)), jax.jit(run))
+    _ROLLOUTS[key] = (weakref.ref(env), program)
+    while len(_ROLLOUTS) > _ROLLOUTS_MAX:
+        _ROLLOUTS.popitem(last=False)
+    return program
+
+
+def _rollout(env: TeamEnv, nets, normalize: bool, params, stats, ec: EvalConfig) -> dict:
+    n, steps = ec.episodes, env.config.episode_length
+    reset, run = _rollout_program(env, nets, normalize, ec.deterministic, n)
+    keys = jax.random.split(jax.random.PRNGKey(ec.seed), n)
+    level = jp.full(n, env.config.terrain.initial_level, jp.int32)
+    state = reset(keys, level)
+    env.use_terrain(int(state.info["level"][0]), int(state.info["variant"][0]))  # for the video
+    step_keys = jax.random.split(jax.random.PRNGKey(ec.seed + 1), steps)
+    out = jax.device_get(run(params, stats, state, step_keys))
     traj = {k: np.asarray(v) for k, v in out.items() if not k.startswith("event/")}
-    traj["events"] = {k: float(np.sum(out[k])) for k in events}
+    traj["events"] = {k: float(np.sum(v)) for k, v in out.items() if k.startswith("event/")}
     traj["terrain_variant"] = np.asarray(state.info["variant"])  # [n] the terrain each drew
     return traj
 

@@ -240,7 +240,7 @@ def test_resume_edge_cases_are_said_before_anything_is_built(finished, tmp_path,
     def no_build(*a, **k):
         raise AssertionError("the environment was built before the resume was checked")
 
-    monkeypatch.setattr(train_cli.quadteam, "make_env", no_build)
+    monkeypatch.setattr(train_cli, "shared_env", no_build)
     # A finished run: said, exit 0, nothing rewritten.
     assert train_cli.main(["--resume", str(run_dir), "--no-progress"]) == {}
     assert "is finished: 2 of 2 iterations" in capsys.readouterr().out
@@ -414,3 +414,26 @@ def test_a_resumed_run_evaluates_itself_as_it_was_started_to(finished, tmp_path,
     summaries = sorted((run_dir / "eval").glob("*.json"))
     speeds = sorted(json.loads(p.read_text())["command"]["forward_speed"] for p in summaries)
     assert speeds == [0.5, 0.75, 1.0] and all("_n1_" in p.name for p in summaries)
+
+
+def test_a_second_evaluation_in_one_process_reuses_the_compiled_rollout(finished, tmp_path):
+    """The world's environment and its compiled rollout are kept for the
+    process, the policy's parameters passed in: another policy of the same
+    network is evaluated without compiling again, and still by its own
+    parameters."""
+    from quadteam import evaluate as ev
+
+    other = tmp_path / "other"
+    train_cli.main([*TINY, "--num_iterations", "1", "--run-dir", str(other)])
+    ec = ev.EvalConfig(episodes=2, backend="mujoco")
+
+    def speed(run):
+        s = ev.evaluate(run, ec, video=False, trajectory=False, out_dir=tmp_path / "ev")
+        return s["mean_forward_speed"]
+
+    first = speed(finished)
+    programs = {k: v[1] for k, v in ev._ROLLOUTS.items()}
+    second = speed(other)
+    assert {k: v[1] for k, v in ev._ROLLOUTS.items()} == programs  # the same objects, no new one
+    assert second != first  # its own policy, not the compiled-in first one
+    assert speed(finished) == first

@@ -91,14 +91,14 @@ def test_backends_agree_on_rough_levels(rough_mjx, rough_c):
     _assert_agree(_trace(rough_mjx, levels), _trace(rough_c, levels))
 
 
-def test_backends_agree_under_domain_randomization(randomized_mjx, randomized_c):
+def test_backends_agree_under_domain_randomization(randomized_mjx, randomized_c, flat_c):
     """Every randomized quantity at once, each environment its own draw: the
     same draws (the same reset keys) mean the same world on both backends."""
     levels = jp.zeros(2, jp.int32)
     a, b = _trace(randomized_mjx, levels), _trace(randomized_c, levels)
     _assert_agree(a, b)
     # Not vacuous: the randomized worlds step apart from the nominal one.
-    nominal = _trace(Compiled(quadteam.make_env("straight", backend="mujoco")), levels)
+    nominal = _trace(flat_c, levels)  # the same scene, nominal
     assert np.abs(np.array([o for o, _ in b]) - np.array([o for o, _ in nominal])).max() > 0.1
 
 

@@ -58,68 +58,75 @@ def test_ppo_loss_matches_brax():
     net = brax_networks.make_ppo_networks(
         obs_size, act_size, preprocess_observations_fn=lambda x, _: x
     )
-    key = jax.random.PRNGKey(0)
-    k_pi, k_v, k_old, k_obs, k_act, k_r = jax.random.split(key, 6)
-    params = brax_losses.PPONetworkParams(
-        policy=net.policy_network.init(k_pi), value=net.value_network.init(k_v)
-    )
-    old_policy = net.policy_network.init(k_old)
-    obs = jax.random.normal(k_obs, (B, T, obs_size))
-    next_obs = jax.random.normal(jax.random.fold_in(k_obs, 1), (B, T, obs_size))
-    raw_action = jax.random.normal(k_act, (B, T, act_size))
-    dist = net.parametric_action_distribution
-    normalizer = None  # the identity preprocessor ignores it
-
-    def loc_scale(policy_params):
-        logits = net.policy_network.apply(normalizer, policy_params, obs)
-        loc, scale = jp.split(logits, 2, axis=-1)
-        return loc, (jax.nn.softplus(scale) + dist._min_std) * dist._var_scale
-
-    old_logits = net.policy_network.apply(normalizer, old_policy, obs)
     rng = np.random.default_rng(1)
     truncation, termination = _episode_flags(rng)
-    discount = 1 - termination.T  # brax: [B, T]
-    rewards = jax.random.normal(k_r, (B, T))
-    data = brax_types.Transition(
-        observation=obs, action=jp.tanh(raw_action), reward=rewards, discount=discount,
-        next_observation=next_obs,
-        extras={
-            "state_extras": {"truncation": truncation.T},
-            "policy_extras": {
-                "raw_action": raw_action,
-                "log_prob": dist.log_prob(old_logits, raw_action),
-                "distribution_params": old_logits,
+
+    # One program, not op by op (eagerly the two losses dispatched some hundred
+    # small compiles).
+    @jax.jit
+    def both(key):
+        k_pi, k_v, k_old, k_obs, k_act, k_r = jax.random.split(key, 6)
+        params = brax_losses.PPONetworkParams(
+            policy=net.policy_network.init(k_pi), value=net.value_network.init(k_v)
+        )
+        old_policy = net.policy_network.init(k_old)
+        obs = jax.random.normal(k_obs, (B, T, obs_size))
+        next_obs = jax.random.normal(jax.random.fold_in(k_obs, 1), (B, T, obs_size))
+        raw_action = jax.random.normal(k_act, (B, T, act_size))
+        dist = net.parametric_action_distribution
+        normalizer = None  # the identity preprocessor ignores it
+
+        def loc_scale(policy_params):
+            logits = net.policy_network.apply(normalizer, policy_params, obs)
+            loc, scale = jp.split(logits, 2, axis=-1)
+            return loc, (jax.nn.softplus(scale) + dist._min_std) * dist._var_scale
+
+        old_logits = net.policy_network.apply(normalizer, old_policy, obs)
+        discount = 1 - termination.T  # brax: [B, T]
+        rewards = jax.random.normal(k_r, (B, T))
+        data = brax_types.Transition(
+            observation=obs, action=jp.tanh(raw_action), reward=rewards, discount=discount,
+            next_observation=next_obs,
+            extras={
+                "state_extras": {"truncation": truncation.T},
+                "policy_extras": {
+                    "raw_action": raw_action,
+                    "log_prob": dist.log_prob(old_logits, raw_action),
+                    "distribution_params": old_logits,
+                },
             },
-        },
-    )  # fmt: skip
-    from brax.training.acme import running_statistics
+        )  # fmt: skip
+        from brax.training.acme import running_statistics
 
-    identity = running_statistics.init_state(jax.ShapeDtypeStruct((obs_size,), jp.float32))
-    ref, ref_metrics = brax_losses.compute_ppo_loss(
-        params, identity, data, jax.random.PRNGKey(3), net, entropy_cost=0.0,
-        discounting=0.99, gae_lambda=0.95, clipping_epsilon=0.2, normalize_advantage=True,
-    )  # fmt: skip
+        identity = running_statistics.init_state(jax.ShapeDtypeStruct((obs_size,), jp.float32))
+        ref, ref_metrics = brax_losses.compute_ppo_loss(
+            params, identity, data, jax.random.PRNGKey(3), net, entropy_cost=0.0,
+            discounting=0.99, gae_lambda=0.95, clipping_epsilon=0.2, normalize_advantage=True,
+        )  # fmt: skip
 
-    # Ours, time-major [T, B, G=1].
-    def tb(x):
-        return jp.swapaxes(x, 0, 1)
+        # Ours, time-major [T, B, G=1].
+        def tb(x):
+            return jp.swapaxes(x, 0, 1)
 
-    loc, scale = loc_scale(params.policy)
-    old_loc, old_scale = loc_scale(old_policy)
-    new_lp = gaussian_log_prob(loc, scale, raw_action)
-    old_lp = gaussian_log_prob(old_loc, old_scale, raw_action)
-    values = net.value_network.apply(identity, params.value, obs)
-    bootstrap = net.value_network.apply(identity, params.value, next_obs[:, -1])
-    vs, adv = losses.compute_gae(
-        truncation, termination, tb(rewards), tb(values)[..., None], bootstrap[:, None],
-        0.95, 0.99,
-    )  # fmt: skip
-    x = losses.LossInputs(
-        log_prob=tb(new_lp).reshape(-1, 1), behaviour_log_prob=tb(old_lp).reshape(-1, 1),
-        advantages=adv.reshape(-1, 1), values=tb(values).reshape(-1, 1),
-        value_targets=vs.reshape(-1, 1), entropy=jp.zeros((T * B, 1)),
-    )  # fmt: skip
-    ours, metrics = losses.ppo_loss(x, 0.2, 0.5, 0.0)
+        loc, scale = loc_scale(params.policy)
+        old_loc, old_scale = loc_scale(old_policy)
+        new_lp = gaussian_log_prob(loc, scale, raw_action)
+        old_lp = gaussian_log_prob(old_loc, old_scale, raw_action)
+        values = net.value_network.apply(identity, params.value, obs)
+        bootstrap = net.value_network.apply(identity, params.value, next_obs[:, -1])
+        vs, adv = losses.compute_gae(
+            truncation, termination, tb(rewards), tb(values)[..., None], bootstrap[:, None],
+            0.95, 0.99,
+        )  # fmt: skip
+        x = losses.LossInputs(
+            log_prob=tb(new_lp).reshape(-1, 1), behaviour_log_prob=tb(old_lp).reshape(-1, 1),
+            advantages=adv.reshape(-1, 1), values=tb(values).reshape(-1, 1),
+            value_targets=vs.reshape(-1, 1), entropy=jp.zeros((T * B, 1)),
+        )  # fmt: skip
+        ours, metrics = losses.ppo_loss(x, 0.2, 0.5, 0.0)
+        return ours, metrics, ref, ref_metrics
+
+    ours, metrics, ref, ref_metrics = both(jax.random.PRNGKey(0))
     np.testing.assert_allclose(metrics["loss/policy"], ref_metrics["policy_loss"], rtol=1e-4)
     np.testing.assert_allclose(metrics["loss/value"], ref_metrics["v_loss"], rtol=1e-4)
     np.testing.assert_allclose(ours, ref, rtol=1e-4, atol=1e-6)

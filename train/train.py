@@ -27,9 +27,9 @@ import time
 import tomllib
 from pathlib import Path
 
-import quadteam
 from quadteam import physics
 from quadteam.config import load_scenario, parse_bool
+from quadteam.env import shared_env
 
 # Imported with the rest, not when training ends: a run of an hour must not
 # read code edited while it trained (a mixed old and new module failed one).
@@ -288,21 +288,6 @@ def _exit_now_if_main(message: str) -> None:
     os._exit(1)
 
 
-_ENVS: dict = {}
-
-
-def _env(scenario_cfg):
-    """The environment of ``scenario_cfg``; the one already built in this process
-    for an equal config (the last two kept), so that a second run in one process
-    (a notebook, a chain, the test suite) reuses its compiled training iteration
-    (:func:`quadteam.ppo.runner.compile_iteration`)."""
-    env = _ENVS.pop(scenario_cfg, None) or quadteam.make_env(scenario_cfg)
-    _ENVS[scenario_cfg] = env  # the newest last
-    while len(_ENVS) > 2:
-        _ENVS.pop(next(iter(_ENVS)))
-    return env
-
-
 def _final_eval_episodes(value) -> int:
     """The end-of-run evaluation's episodes (0: none), or ValueError naming it."""
     if value is None:
@@ -393,7 +378,7 @@ def main(argv: list[str] | None = None) -> dict:
                 scenario_cfg = dataclasses.replace(
                     scenario_cfg, backend=physics.resolve_backend(args.backend)
                 )
-            env = _env(scenario_cfg)
+            env = shared_env(scenario_cfg)
             # The evaluation the run was started with, unless --final-eval says otherwise.
             final_eval = _final_eval_episodes(
                 args.final_eval if args.final_eval is not None
@@ -438,7 +423,7 @@ def main(argv: list[str] | None = None) -> dict:
         backend = given[0] if given else None
         # Recorded resolved in config.json: the run says which physics trained it.
         env_overrides["backend"] = physics.resolve_backend(backend or "auto")
-        env = _env(load_scenario(scenario, **env_overrides))
+        env = shared_env(load_scenario(scenario, **env_overrides))
         init = None
         init_from = args.init_from or file_cfg.get("init_from")  # the config's: a chain
         if init_from is not None:

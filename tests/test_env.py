@@ -58,20 +58,11 @@ def test_commands_are_drawn_per_episode_within_range(rough):
 
 def test_team_stands_400_steps_on_every_level_then_truncates(rough, batch):
     """Zero actions: nobody falls, the payload stays within a few cm, and the
-    400th step truncates the episode and resets it on the same level.
-
-    MuJoCo C stands the whole episode (400 control steps, 4 s); MJX, whose
-    steps the suite runs unoptimised (conftest: about 0.13 s a step here),
-    the last 2 s of it, its episode clock set to step 200 (52 s -> 26 s of
-    a 2-core machine).  The two backends' agreement step by step is
-    test_mjx_agrees_with_mujoco_c.
-    """
+    400th step truncates the episode and resets it on the same level."""
     env = rough.env
-    start = 200 if env.backend == "mjx" else 0
     state, zero = batch, jp.zeros((3, 4, 12))
-    state = state.replace(info={**state.info, "step": state.info["step"] + start})
     payload_z, trunk_h = [], []
-    for t in range(start, 400):
+    for t in range(400):
         state = rough.step(state, zero)
         if t < 399:
             assert not bool(jp.any(state.done)), f"episode ended early at step {t}"

@@ -24,6 +24,7 @@ RUN_LIMIT = 3 * 2**20  # bytes: one kept run
 BACKS = {
     "recipe-S0": "row 0: make train, seed 0 (the recipe from scratch)",
     "recipe-S1": "row 0: make train, seed 1",
+    "recipe-S2": "row 0: make train, seed 2",
     "straight-L1-polished": "row 1: straight, seed 0 of the old chain",
     "straight-S1-polished": "row 1: straight, seed 1 of the old chain (Fig. 4 figure)",
     "straight-S2-polished": "row 1: straight, seed 2 of the old chain",

@@ -739,8 +739,9 @@ def train(
 # under MuJoCo C, 40-50 s under MJX.  The program is a function of the
 # environment and the config alone (``make_train(env, cfg)``; the environment
 # is not changed after it is built), so the key is the environment object
-# (held weakly: a compiled program's callbacks step that object's physics),
-# the config less its host-only fields (``train.iteration_key``), and the
+# (matched by identity, not only by id: a compiled program's callbacks step
+# that object's physics, and keep it alive while its entry is kept), the
+# config less its host-only fields (``train.iteration_key``), and the
 # state's layout (tree, shapes, dtypes, shardings).
 _COMPILED: collections.OrderedDict = collections.OrderedDict()
 _COMPILED_MAX = 4

@@ -450,11 +450,10 @@ def agent_yaw_error(qpos: jax.Array, idx) -> jax.Array:
 # The compiled rollouts of this process (at most _ROLLOUTS_MAX): a reset and
 # a run for each environment object (matched by identity: the program steps
 # that object's physics, and keeps it alive while its entry is kept), network
-# and episode count.  The policy's
-# parameters are arguments, not constants, so another policy of the same
-# network (the runs of a comparison, a seed's checkpoints), another seed or a
-# second evaluation of one world reuses them: a MuJoCo C rollout compiles in
-# 3-5 s on 2 cores, an MJX one in 30-60 s.
+# and episode count.  The policy's parameters are arguments, not constants,
+# so another policy of the same network (the runs of a comparison, a seed's
+# checkpoints), another seed or a second evaluation of one world reuses them:
+# a MuJoCo C rollout compiles in 3-5 s on 2 cores, an MJX one in 30-60 s.
 _ROLLOUTS: collections.OrderedDict = collections.OrderedDict()
 _ROLLOUTS_MAX = 4
 

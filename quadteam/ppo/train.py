@@ -383,8 +383,8 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
 
     def fresh_learners(key: jax.Array):
         # One program, not op by op: run eagerly, the vmapped flax init and
-        # Adam's state dispatched ~70 small compiles (3 s of a 17 s CLI run
-        # on 2 cores).
+        # Adam's state dispatched ~70 small compiles (jitted: 0.4 s less of a
+        # 17 s CLI run on 2 cores).
         params = nets.init(key)
         return params, optimizer.init(params)
 

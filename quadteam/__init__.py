@@ -19,25 +19,30 @@ if "MUJOCO_GL" not in _os.environ and not _os.environ.get("DISPLAY"):
         _os.environ["MUJOCO_GL"] = "egl"
 
 
-def _import_mjx_quietly() -> None:
-    """``mujoco.mjx`` prints "Failed to import warp" twice when the optional
-    ``warp-lang`` is absent; the JAX implementation quadteam uses needs no
-    Warp, so those two lines are dropped (any other output is kept)."""
-    import contextlib
-    import io
-
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out):
-        import mujoco.mjx  # noqa: F401
-    for line in out.getvalue().splitlines():
-        if not line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
-            print(line)
+# The package's names load on first use (PEP 562), so that ``import
+# quadteam.play``, the deployed team's runner, loads NumPy, MuJoCo and
+# onnxruntime alone, and no JAX.
+_LAZY = {
+    "ScenarioConfig": "quadteam.config",
+    "load_scenario": "quadteam.config",
+    "State": "quadteam.env",
+    "TeamEnv": "quadteam.env",
+    "make_env": "quadteam.env",
+}
 
 
-_import_mjx_quietly()
+def __getattr__(name: str):
+    import importlib
 
-from quadteam.config import ScenarioConfig, load_scenario  # noqa: E402
-from quadteam.env import State, TeamEnv, make_env  # noqa: E402
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    try:  # a submodule: quadteam.env after a bare ``import quadteam``
+        return importlib.import_module(f"{__name__}.{name}")
+    except ModuleNotFoundError as e:
+        if e.name != f"{__name__}.{name}":
+            raise
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+
 
 __all__ = ["ScenarioConfig", "State", "TeamEnv", "load_scenario", "make_env"]
 __version__ = "0.1.0"

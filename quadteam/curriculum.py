@@ -20,8 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
-import jax.numpy as jp
+from quadteam.arrays import Array, namespace
 
 RULES = ("fixed", "adaptive")
 
@@ -51,17 +50,18 @@ class Curriculum:
         """Whether the trainer sets levels by iteration (the fixed rule, with levels to climb)."""
         return self.rule == "fixed" and self.num_levels > 1 and every > 0
 
-    def scheduled_level(self, iteration: jax.Array, every: int) -> jax.Array:
+    def scheduled_level(self, iteration: Array, every: int) -> Array:
         """The fixed rule's level for training ``iteration`` (0-based)."""
+        jp = namespace(iteration)
         return jp.minimum(self.initial_level + iteration // every, self.num_levels - 1)
 
     def level_after(
         self,
-        level: jax.Array,
-        next_level: jax.Array,
-        distance: jax.Array,
-        commanded_distance: jax.Array,
-    ) -> jax.Array:
+        level: Array,
+        next_level: Array,
+        distance: Array,
+        commanded_distance: Array,
+    ) -> Array:
         """The level of the episode that follows one that just ended.
 
         ``next_level`` is what :meth:`quadteam.env.TeamEnv.set_level` asked
@@ -81,19 +81,20 @@ class Curriculum:
 
 
 def adaptive_level(
-    level: jax.Array,
-    distance: jax.Array,
-    commanded_distance: jax.Array,
+    level: Array,
+    distance: Array,
+    commanded_distance: Array,
     num_levels: int,
     promote_fraction: float,
     demote_fraction: float,
-) -> jax.Array:
+) -> Array:
     """The next level of an environment whose episode just ended (legged_gym's rule).
 
     Promote when the team covered at least ``promote_fraction`` of the
     commanded distance, demote when it covered less than ``demote_fraction``;
     levels stay in ``[0, num_levels - 1]``.  All arguments ``[...]``.
     """
+    jp = namespace(level, distance, commanded_distance)
     up = distance >= promote_fraction * commanded_distance
     down = distance < demote_fraction * commanded_distance
     step = jp.where(up, 1, jp.where(down, -1, 0))

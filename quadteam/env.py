@@ -36,7 +36,6 @@ import jax.numpy as jp
 import mujoco
 import numpy as np
 from flax import struct
-from mujoco import mjx
 
 from quadteam import (
     curriculum,
@@ -51,6 +50,7 @@ from quadteam import (
     terrain,
 )
 from quadteam.config import ScenarioConfig, load_scenario
+from quadteam.mjx_import import mjx
 
 
 @struct.dataclass
@@ -423,25 +423,9 @@ class TeamEnv:
         return readings.read(self.index, data, heights, self.terrain_height, fresh)
 
     def _targets(self, kin: readings.Readings, info: dict) -> dict[str, jax.Array]:
-        t = self.config.targets
-        payload_xy, payload_yaw = kin.payload_pos[:2], kin.payload_euler[2]
-        command = info["command"]
-        return {
-            "vertex": targets.vertex_targets(payload_xy, payload_yaw, self._vertices),
-            "velocity": targets.velocity_targets(
-                payload_yaw, command[:2], command[2], self._vertices
-            ),
-            "height": targets.height_targets(
-                kin.agent_pos[:, :2],
-                payload_xy,
-                kin.agent_terrain,
-                t.h0,
-                t.k_h,
-                self._critical_radii,
-                t.h_min,
-                t.h_max,
-            ),
-        }
+        return targets.team_targets(
+            kin, info["command"], self._vertices, self._critical_radii, self.config.targets
+        )
 
     def _reward_terms(self, kin: readings.Readings, info: dict, tgt: dict):
         inputs = rewards.RewardInputs(
@@ -468,50 +452,14 @@ class TeamEnv:
 
     def _events(self, kin: readings.Readings) -> dict[str, jax.Array]:
         """Early-termination events, each 0.0 or 1.0."""
-        term = self.config.termination
-        rest = self.config.scene.payload_rest_height
-        trunk_height = kin.agent_pos[:, 2] - kin.agent_terrain
-        fall = jp.any(trunk_height < term.min_trunk_height) | jp.any(
-            kin.agent_tilt > term.max_trunk_tilt
-        )
-        drop = kin.payload_pos[2] - kin.payload_terrain < rest - term.max_payload_drop
-        tipped = spatial.tilt(kin.payload_quat) > term.max_payload_tilt
-        return {
-            "fall": fall.astype(jp.float32),
-            "payload_drop": drop.astype(jp.float32),
-            "payload_tilt": tipped.astype(jp.float32),
-        }
+        cfg = self.config
+        return readings.termination_events(kin, cfg.termination, cfg.scene.payload_rest_height)
 
     def _observation(
         self, kin: readings.Readings, info: dict, tgt: dict | None = None
     ) -> jax.Array:
         tgt = self._targets(kin, info) if tgt is None else tgt
-        payload_xy, payload_yaw = kin.payload_pos[:2], kin.payload_euler[2]
-        agent_xy = kin.agent_pos[:, :2]
-        to_payload = targets.rot_z(-payload_yaw)
-        agent_heading = targets.rot_z(-kin.agent_euler[:, 2])  # [A, 2, 2]
-        world_yaw_rate = spatial.to_world(kin.agent_rot, kin.agent_angvel)[:, 2]
-        blocks = observations.agent_block(
-            h=kin.agent_pos[:, 2] - kin.agent_terrain,
-            theta=kin.agent_euler,
-            q=kin.joint_pos - self._standing,
-            qd=kin.joint_vel,
-            v=spatial.to_local(kin.agent_rot, kin.agent_vel),
-            omega=kin.agent_angvel,
-            contact=kin.foot_contact,
-            p_R=(agent_xy - payload_xy) @ to_payload.T,
-            h_tgt=tgt["height"] - kin.agent_terrain,
-            v_tgt=jp.einsum("aij,aj->ai", agent_heading, tgt["velocity"]),
-            e_v=jp.linalg.norm(tgt["velocity"] - kin.agent_vel[:, :2], axis=-1),
-            e_w=info["command"][2] - world_yaw_rate,
-            s_vr=jp.linalg.norm(tgt["vertex"] - agent_xy, axis=-1),
-        )
-        payload = observations.payload_block(
-            p=kin.payload_pos,
-            theta=kin.payload_euler,
-            v=kin.payload_vel,
-            omega=kin.payload_angvel,
-        )
+        blocks, payload = observations.blocks(kin, info["command"], tgt, self._standing)
         if self.config.obs_noise.on:  # one draw per sensor, the same in every agent's row
             agent_scale, payload_scale = self._obs_noise_scale
             key_a, key_p = jax.random.split(jax.random.fold_in(info["rng"], info["step"]))

@@ -229,8 +229,8 @@ def evaluate(
         "fall_agents": metrics.fall_agents(traj["agent_tilt"], alive),
         "window_s": list(ec.window),
         # None, not 0.0, when no episode lived into the window: 0.0 reads "stood still".
-        "mean_forward_speed": _masked_mean(speed, mask),
-        "mean_yaw_rate": _masked_mean(traj["yaw_rate"][window], mask),
+        "mean_forward_speed": metrics.masked_mean(speed, mask),
+        "mean_yaw_rate": metrics.masked_mean(traj["yaw_rate"][window], mask),
         "events": {k: int(v) for k, v in traj["events"].items()},
         "metrics": tracking_metrics(traj, env.config.command, dt, ec.window),
     }
@@ -266,12 +266,6 @@ def writable_dir(path: Path) -> Path:
             f"cannot write in {path}: {e.strerror or e} (give --out DIR, a writable folder)"
         ) from None
     return path
-
-
-def _masked_mean(x: np.ndarray, mask: np.ndarray) -> float | None:
-    """Mean of ``x`` where ``mask`` (same shape) is set; None where it never is."""
-    n = float(np.sum(mask))
-    return float(np.sum(x * mask) / n) if n > 0 else None
 
 
 def speed_text(speed: float | None) -> str:

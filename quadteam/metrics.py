@@ -181,6 +181,13 @@ def fall_agents(agent_tilt: np.ndarray, alive: np.ndarray) -> list[int | None]:
     ]
 
 
+def masked_mean(x: np.ndarray, mask: np.ndarray) -> float | None:
+    """Mean of ``x`` where ``mask`` (same shape) is set; None where it never is
+    (0.0 would read "stood still" for a window no episode lived into)."""
+    n = float(np.sum(mask))
+    return float(np.sum(x * mask) / n) if n > 0 else None
+
+
 def fall_rate_interval(falls: int, episodes: int, confidence: float = 0.95) -> tuple[float, float]:
     """Exact (Clopper-Pearson) two-sided interval for a fall rate of ``falls / episodes``.
 

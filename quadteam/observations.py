@@ -35,8 +35,10 @@ point), theta (3, roll pitch yaw), v (3, world), omega (3, world).
 
 from __future__ import annotations
 
-import jax.numpy as jp
 import numpy as np
+
+from quadteam import spatial, targets
+from quadteam.arrays import Array, namespace
 
 AGENT_LAYOUT: tuple[tuple[str, int], ...] = (
     ("h", 1),
@@ -91,11 +93,12 @@ def payload_index(num_agents: int, name: str) -> slice:
     return slice(base + s.start, base + s.stop)
 
 
-def agent_block(**fields: jp.ndarray) -> jp.ndarray:
+def agent_block(**fields: Array) -> Array:
     """Concatenates per-agent fields in :data:`AGENT_LAYOUT` order: ``[A, 46]``.
 
     Each field is ``[A]`` or ``[A, n]`` with ``n`` as in the layout.
     """
+    jp = namespace(*fields.values())
     parts = []
     for name, n in AGENT_LAYOUT:
         x = fields[name]
@@ -106,8 +109,9 @@ def agent_block(**fields: jp.ndarray) -> jp.ndarray:
     return jp.concatenate(parts, axis=-1)
 
 
-def payload_block(**fields: jp.ndarray) -> jp.ndarray:
+def payload_block(**fields: Array) -> Array:
     """Concatenates payload fields in :data:`PAYLOAD_LAYOUT` order: ``[12]``."""
+    jp = namespace(*fields.values())
     return jp.concatenate([fields[name] for name, _ in PAYLOAD_LAYOUT])
 
 
@@ -134,8 +138,49 @@ def cyclic_order(num_agents: int) -> np.ndarray:
     return (a[:, None] + a[None, :]) % num_agents
 
 
-def assemble(agent_blocks: jp.ndarray, payload: jp.ndarray) -> jp.ndarray:
+def assemble(agent_blocks: Array, payload: Array) -> Array:
     """Every agent's observation, ``[A, A*46 + 12]``, from ``[A, 46]`` and ``[12]``."""
+    jp = namespace(agent_blocks, payload)
     num_agents = agent_blocks.shape[0]
     team = agent_blocks[cyclic_order(num_agents)].reshape(num_agents, -1)
     return jp.concatenate([team, jp.broadcast_to(payload, (num_agents, payload.shape[0]))], -1)
+
+
+def blocks(kin, command: Array, tgt: dict, standing: Array) -> tuple[Array, Array]:
+    """Section II-B's observation of one step, before it is assembled per row.
+
+    Args:
+      kin: :class:`quadteam.readings.Readings` of the step.
+      command: ``[3]`` (forward, lateral, yaw rate).
+      tgt: the step's :func:`quadteam.targets.team_targets`.
+      standing: ``[12]`` the standing pose the joint angles are read against.
+
+    Returns:
+      ``([A, 46], [12])``: every agent's block and the payload's;
+      :func:`assemble` makes the rows each network reads.
+    """
+    jp = namespace(kin.agent_pos, command, standing)
+    payload_xy, payload_yaw = kin.payload_pos[:2], kin.payload_euler[2]
+    agent_xy = kin.agent_pos[:, :2]
+    to_payload = targets.rot_z(-payload_yaw)
+    agent_heading = targets.rot_z(-kin.agent_euler[:, 2])  # [A, 2, 2]
+    world_yaw_rate = spatial.to_world(kin.agent_rot, kin.agent_angvel)[:, 2]
+    agent = agent_block(
+        h=kin.agent_pos[:, 2] - kin.agent_terrain,
+        theta=kin.agent_euler,
+        q=kin.joint_pos - standing,
+        qd=kin.joint_vel,
+        v=spatial.to_local(kin.agent_rot, kin.agent_vel),
+        omega=kin.agent_angvel,
+        contact=kin.foot_contact,
+        p_R=(agent_xy - payload_xy) @ to_payload.T,
+        h_tgt=tgt["height"] - kin.agent_terrain,
+        v_tgt=jp.einsum("aij,aj->ai", agent_heading, tgt["velocity"]),
+        e_v=jp.linalg.norm(tgt["velocity"] - kin.agent_vel[:, :2], axis=-1),
+        e_w=command[2] - world_yaw_rate,
+        s_vr=jp.linalg.norm(tgt["vertex"] - agent_xy, axis=-1),
+    )
+    payload = payload_block(
+        p=kin.payload_pos, theta=kin.payload_euler, v=kin.payload_vel, omega=kin.payload_angvel
+    )
+    return agent, payload

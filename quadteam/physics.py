@@ -38,7 +38,8 @@ import jax.numpy as jp
 import mujoco
 import numpy as np
 from flax import struct
-from mujoco import mjx
+
+from quadteam.mjx_import import mjx
 
 BACKENDS = ("mjx", "mujoco", "auto")
 

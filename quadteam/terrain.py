@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax.numpy as jp
 import numpy as np
 
+from quadteam.arrays import Array, namespace
 from quadteam.checks import NON_NEGATIVE, POSITIVE, at_least, between, one_of, require, validate
 from quadteam.curriculum import RULES
 
@@ -161,9 +161,7 @@ def level_buffers(cfg: TerrainConfig, shape: tuple[int, int], resolution: float)
     return out
 
 
-def height_at(
-    heights: jp.ndarray, xy: jp.ndarray, origin: tuple[float, float], resolution: float
-) -> jp.ndarray:
+def height_at(heights: Array, xy: Array, origin: tuple[float, float], resolution: float) -> Array:
     """Terrain height under points, on MuJoCo's triangulated heightfield surface.
 
     Args:
@@ -177,6 +175,7 @@ def height_at(
       ``(c, r)`` to ``(c+1, r+1)``, as MuJoCo does; points off the grid take
       the nearest edge cell's plane, clamped to that cell.
     """
+    jp = namespace(heights, xy)
     nrow, ncol = heights.shape
     gx = (xy[..., 0] - origin[0]) / resolution
     gy = (xy[..., 1] - origin[1]) / resolution

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from test_faults import HANG_S, TINY, _assert_policy_loads, _checkpoints, _iterations, _start
 
-from quadteam.evaluate import _masked_mean
+from quadteam.metrics import masked_mean
 from quadteam.ppo import runner
 from train import compare as compare_cli
 from train import evaluate as evaluate_cli
@@ -340,8 +340,8 @@ def test_file_names_keep_their_dots(finished, tmp_path):
 def test_a_mean_over_no_live_step_is_none_not_zero():
     """Every episode fell before the window: the speed is unknown, not 0 m/s."""
     x = np.ones((10, 4))
-    assert _masked_mean(x, np.zeros((10, 4))) is None
-    assert _masked_mean(x, np.ones((10, 4))) == 1.0
+    assert masked_mean(x, np.zeros((10, 4))) is None
+    assert masked_mean(x, np.ones((10, 4))) == 1.0
 
 
 def test_the_progress_line_says_fell_and_speed_and_no_return_before_an_episode_ends():

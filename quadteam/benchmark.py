@@ -120,7 +120,7 @@ def measure_physics(env: TeamEnv, batch: int, steps: int, repeats: int = 2) -> d
     """
     if env.backend == "mujoco":
         return _measure_pool(env, batch, steps, repeats)
-    from mujoco import mjx
+    from quadteam.mjx_import import mjx
 
     n_sub = env.config.scene.n_substeps
     model = env.model_at(jp.int32(0), jp.int32(0))
@@ -276,6 +276,24 @@ def measure_mujoco_c(env: TeamEnv, batch: int, steps: int, threads: int | None =
     }
 
 
+def measure_deploy(path: Path, steps: int = 2000) -> dict:
+    """The exported team without JAX (:mod:`quadteam.play`): its networks'
+    control steps per second on one core for one observation per robot, and a
+    whole episode of play (networks, MuJoCo C and the observation in NumPy)."""
+    from quadteam import play
+
+    try:
+        rate = play.inference_rate(path, steps=steps, threads=1)
+        s = play.play(path, episodes=1, progress=False)
+    except play.PlayError as e:
+        raise SystemExit(f"error: --deploy: {e}") from None
+    return {
+        "export_dir": s["export_dir"], "layout": s["layout"],
+        "network_steps_per_s": rate["control_steps_per_s"], "network_threads": 1,
+        "play_steps_per_s": s["control_steps"] / s["wall_s"], "play_wall_s": s["wall_s"],
+    }  # fmt: skip
+
+
 def machine() -> dict:
     dev = jax.devices()[0]
     return {
@@ -357,6 +375,11 @@ def main(argv: list[str] | None = None) -> dict:
         "--mujoco-c", type=int, default=0, metavar="BATCH",
         help="also time MuJoCo C on all CPU cores for this many rollouts",
     )  # fmt: skip
+    p.add_argument(
+        "--deploy", type=Path, default=None, metavar="RUN_OR_EXPORT_DIR",
+        help="also time the exported team (python -m train.export): onnxruntime on one "
+        "core, batch 1, and quadteam.play's whole control step (networks, MuJoCo C, observation)",
+    )  # fmt: skip
     args = p.parse_args(argv)
     for b in args.batch:
         if b < 1:
@@ -390,6 +413,12 @@ def main(argv: list[str] | None = None) -> dict:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
 
+    if args.deploy is not None:  # seconds of CPU, no compile
+        result["deploy"] = d = measure_deploy(args.deploy)
+        print(f"exported team ({d['layout']}): networks alone {d['network_steps_per_s']:.0f} "
+              f"control steps/s on 1 core (batch 1); quadteam.play's whole step "
+              f"{d['play_steps_per_s']:.0f} control steps/s (one episode)", flush=True)  # fmt: skip
+        save()
     if args.mujoco_c:  # first: seconds of CPU, and no compile to wait for
         env = next(iter(envs.values()))
         c = measure_mujoco_c(env, args.mujoco_c, args.steps)

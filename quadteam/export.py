@@ -15,7 +15,11 @@ one every runtime reads and the one whose parity is easy to check (the
 maintained jax2onnx converter would add a dependency that tracks JAX's
 internals).  ``team.json`` beside the files says what the numbers mean:
 the observation's blocks (name, offset, size, unit), the action's joints,
-the control period, the PD gains.
+the control period, the PD gains.  ``world.json`` (and ``terrain.npz`` on
+rough ground) is the world the run trained in, for :mod:`quadteam.play`'s
+sim-to-sim runs: the scene's configuration (MuJoCo C rebuilds the same model
+from it), the tracking targets' and terminations' constants, the trained
+command range and episode length.
 """
 
 from __future__ import annotations
@@ -33,6 +37,8 @@ LEAKY_SLOPE = 0.01  # flax.linen.leaky_relu's default (Table I: Leaky ReLU)
 NORM_EPS, NORM_CLIP = 1e-6, 10.0  # quadteam.ppo.normalizer.normalize
 JOINTS = ("LF", "RF", "LH", "RH")  # x (HAA, HFE, KFE): the 12 actions, in order
 TEAM_FILE = "team.json"
+WORLD_FILE = "world.json"
+TERRAIN_FILE = "terrain.npz"
 
 
 def _layers(arrays: dict[str, np.ndarray], agent: int | None) -> list[tuple[np.ndarray, ...]]:
@@ -202,7 +208,53 @@ def export(run_dir: Path, out_dir: Path | None = None) -> dict[str, Any]:
     source = {"run_dir": str(run_dir), "iteration": int(arrays.get("iteration", -1))}
     team = _team_description(scenario, layout, files, source)
     atomic_write_text(out_dir / TEAM_FILE, json.dumps(team, indent=1) + "\n")
+    write_world(scenario, out_dir)
     return team
+
+
+def world_description(scenario) -> dict[str, Any]:
+    """What :mod:`quadteam.play` needs to rebuild and run a run's world without
+    JAX: plain numbers, no quadteam class (``scene`` is
+    :class:`quadteam.scene.SceneConfig`'s fields)."""
+    import dataclasses
+
+    from quadteam.config import COMMAND_LIMITS
+
+    terrain = scenario.terrain
+    return {
+        "scenario": scenario.name,
+        "scene": dataclasses.asdict(scenario.scene),
+        "targets": dataclasses.asdict(scenario.targets),
+        "termination": dataclasses.asdict(scenario.termination),
+        "command": dataclasses.asdict(scenario.command),
+        "command_limits": {name: limit for name, limit, _ in COMMAND_LIMITS},
+        "episode_length": scenario.episode_length,
+        "action_scale": scenario.action_scale,
+        "reset_joint_noise": scenario.reset_joint_noise,
+        # Rough ground: the top level's terrains, in terrain.npz; none on a plane.
+        "terrain": None if not any(terrain.zscales) else {
+            "file": TERRAIN_FILE, "level": terrain.num_levels - 1,
+            "zscale": float(terrain.zscales[-1]), "seed": terrain.seed,
+            "variants": terrain.variants,
+        },
+    }  # fmt: skip
+
+
+def write_world(scenario, out_dir: Path) -> dict[str, Any]:
+    """Writes ``world.json`` (and ``terrain.npz`` on rough ground) to ``out_dir``."""
+    import io
+
+    world = world_description(scenario)
+    if world["terrain"] is not None:
+        from quadteam.terrain import level_buffers
+
+        sc = scenario.scene
+        heights = level_buffers(scenario.terrain, sc.grid_shape, sc.terrain_resolution)[-1]
+        buf = io.BytesIO()
+        np.savez_compressed(buf, heights=heights)  # [variants, nrow, ncol], metres
+        atomic_write_bytes(out_dir / TERRAIN_FILE, buf.getvalue())
+    atomic_write_text(out_dir / WORLD_FILE, json.dumps(world, indent=1) + "\n")
+    return world
 
 
 def _write(model, path: Path) -> str:

@@ -33,6 +33,7 @@ def test_readme_python_blocks_run_as_written(index):
 
 
 def test_readme_commands_parse():
+    from quadteam import play
     from train import compare, evaluate, export, sweep
     from train import train as train_cli
 
@@ -42,6 +43,7 @@ def test_readme_commands_parse():
         "train.sweep": sweep.build_parser,
         "train.compare": compare.build_parser,
         "train.export": export.build_parser,
+        "quadteam.play": play.build_parser,
     }
     targets = set(re.findall(r"^([a-z]+):", (ROOT / "Makefile").read_text(), flags=re.M))
     seen = set()

@@ -26,9 +26,9 @@ from typing import Any
 
 import numpy as np
 
+from quadteam import rundir
 from quadteam.evaluate import EvalConfig, evaluate, speed_text
 from quadteam.fileio import atomic_write_text
-from quadteam.ppo import runner
 from quadteam.sweep import COLUMNS as SWEEP_COLUMNS
 from quadteam.sweep import row as sweep_row
 from quadteam.sweep import write_table
@@ -43,7 +43,7 @@ def total_env_steps(run_dir: Path, own: int | None, _depth: int = 0) -> int | No
     fine-tuned with ``--init-from``, its source's (from ``init_from.json``,
     followed back through sources that were themselves fine-tuned, where
     their directories are still where the record says).  None if unknown."""
-    record = Path(run_dir) / runner.INIT_FILE
+    record = Path(run_dir) / rundir.INIT_FILE
     if own is None or not record.is_file():
         return own
     try:
@@ -53,7 +53,7 @@ def total_env_steps(run_dir: Path, own: int | None, _depth: int = 0) -> int | No
         return None  # a record that says nothing usable: the budget is not known
     if source is None:
         return None
-    if _depth < 16 and (source_dir / runner.INIT_FILE).is_file():
+    if _depth < 16 and (source_dir / rundir.INIT_FILE).is_file():
         before = total_env_steps(source_dir, source, _depth + 1)  # source counts its own only
         return None if before is None else own + before
     return own + source
@@ -61,10 +61,10 @@ def total_env_steps(run_dir: Path, own: int | None, _depth: int = 0) -> int | No
 
 def run_row(run_dir: Path, summary: dict) -> dict:
     """One table row: the run, its layout, seed and budget, and its evaluation."""
-    _, train_cfg = runner.load_config(run_dir)
+    _, train_cfg = rundir.load_config(run_dir)
     iteration = env_steps = None
     try:
-        rows = runner.read_metrics(run_dir)
+        rows = rundir.read_metrics(run_dir)
     except (OSError, ValueError) as e:  # the evaluation still stands; the budget is unknown
         print(f"warning: {run_dir}: no iteration or env-step count ({e})", flush=True)
         rows = []
@@ -120,7 +120,7 @@ def compare(
     if not run_dirs:
         raise ValueError("compare needs at least one run directory")
     for d in run_dirs:
-        runner.load_config(Path(d))  # every run is readable before any is evaluated
+        rundir.load_config(Path(d))  # every run is readable before any is evaluated
     rows = []
     for i, d in enumerate(run_dirs, 1):
         summary = evaluate(Path(d), ec, video=False)

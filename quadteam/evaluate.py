@@ -24,7 +24,7 @@ import jax.numpy as jp
 import mujoco
 import numpy as np
 
-from quadteam import metrics, physics, rewards, spatial
+from quadteam import metrics, physics, rewards, rundir, spatial
 from quadteam.config import (
     COMMAND_LIMITS,
     REFERENCE_OBS_NOISE,
@@ -33,7 +33,6 @@ from quadteam.config import (
 )
 from quadteam.env import TeamEnv, shared_env
 from quadteam.fileio import atomic_path, atomic_savez_compressed, atomic_write_text
-from quadteam.ppo import runner
 from quadteam.ppo.normalizer import preprocessor
 from quadteam.ppo.rollout import make_policy
 from quadteam.ppo.train import make_networks
@@ -126,7 +125,7 @@ def eval_env(run_dir: Path, ec: EvalConfig) -> TeamEnv:
     """The world the run trained in (its ``config.json``), changed only where
     ``ec`` names a value, at one fixed command.  Another ``ec.scenario`` than
     the run's starts from that scenario's file, with the run's team."""
-    trained, _ = runner.load_config(run_dir)
+    trained, _ = rundir.load_config(run_dir)
     own = ec.scenario is None or ec.scenario == trained.name
     base = trained if own else load_scenario(ec.scenario)
     overrides: dict[str, Any] = {"payload_mass": ec.payload_mass or trained.scene.payload_mass}
@@ -171,13 +170,13 @@ def evaluate(
     rollout, so a read-only folder loses no work.
     """
     run_dir = Path(run_dir)
-    trained, train_cfg = runner.load_config(run_dir)
+    trained, train_cfg = rundir.load_config(run_dir)
     out_dir = Path(out_dir) if out_dir is not None else run_dir / "eval"
     writable_dir(out_dir)
     env = eval_env(run_dir, ec)
     nets = make_networks(env, train_cfg)
     # A template of the network's shapes, made as one program (eager: ~70 compiles).
-    params, stats = runner.load_policy(run_dir, jax.jit(nets.init)(jax.random.PRNGKey(0)))
+    params, stats = rundir.load_policy(run_dir, jax.jit(nets.init)(jax.random.PRNGKey(0)))
     stats = jax.tree.map(jp.asarray, stats)
     traj = _rollout(env, nets, train_cfg.normalize_observations, params, stats, ec)
 
@@ -311,7 +310,7 @@ def end_of_run(run_dir: Path, episodes: int = 64, seed: int = 1) -> list[dict]:
     Summaries go to ``run_dir/eval/`` (no trajectories, no video); returned
     in the order of the speeds.
     """
-    trained, _ = runner.load_config(run_dir)
+    trained, _ = rundir.load_config(run_dir)
     yaw = float(np.mean(trained.command.yaw_rate))
     return [
         evaluate(
@@ -346,7 +345,7 @@ def report(summaries: list[dict], more: bool = True) -> list[str]:
         )
         lines += [f"  note: {n} (the policy never saw this)" for n in s.get("outside_training", [])]
     if summaries and more:
-        run, py = summaries[0]["run_dir"], runner.python_command()
+        run, py = summaries[0]["run_dir"], rundir.python_command()
         mass = summaries[0]["payload_mass"]
         speeds = " ".join(f"{s['command']['forward_speed']:g}" for s in summaries)
         out = summaries[0].get("out_dir", run + "/eval")

@@ -178,7 +178,7 @@ def export(run_dir: Path, out_dir: Path | None = None) -> dict[str, Any]:
     """Writes one ``robot_<i>.onnx`` per robot and ``team.json`` to ``out_dir``
     (default ``run_dir/onnx``); returns the description.  The centralized
     layout is one network for the team: ``team.onnx``, 48 outputs."""
-    from quadteam.ppo.runner import POLICY_FILE, load_config, read_policy_arrays
+    from quadteam.rundir import POLICY_FILE, load_config, read_policy_arrays
     from quadteam.scene import STANDING_POSE
 
     run_dir = Path(run_dir)

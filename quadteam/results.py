@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from quadteam.fileio import atomic_path
-from quadteam.ppo.runner import CONFIG_FILE, METRICS_FILE, metrics_path, read_metrics
+from quadteam.rundir import CONFIG_FILE, METRICS_FILE, metrics_path, read_metrics
 
 REPO = Path(__file__).resolve().parent.parent
 """The repository's root: where ``runs/`` and ``results/`` are, wherever a

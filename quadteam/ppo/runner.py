@@ -1,17 +1,7 @@
-"""The host side of training: run directory, progress, logs, checkpoints, resume.
+"""The host side of training: the loop, progress, checkpoints, warm starts, resume.
 
-A run directory holds::
-
-    config.json        the scenario and trainer configs (enough to rebuild the run)
-    metrics.jsonl      one JSON object per logged iteration (a finished run kept in
-                       the repository may hold it gzipped, metrics.jsonl.gz: read
-                       alike, and unpacked again if the run is resumed)
-    tb/                the same metrics for TensorBoard
-    checkpoints/       orbax checkpoints of the whole training state
-    policy.npz         the final policy trees and observation statistics
-    init_from.json     a fine-tuned run only: the policy.npz it started from (path,
-                       SHA-256, that run's env steps, the std reset if any)
-    .lock              flock'd by the training that owns the directory
+The run directory's files and their readers and writers are
+:mod:`quadteam.rundir` (re-exported here under their old names).
 
 One training at a time owns a directory (:func:`claim`); a fresh run refuses
 one that already holds metrics or checkpoints; SIGINT and SIGTERM stop a run
@@ -21,24 +11,17 @@ at the end of its iteration with a checkpoint (:class:`TrainingInterrupted`).
 from __future__ import annotations
 
 import collections
-import contextlib
 import dataclasses
 import errno
-import fcntl
-import gzip
 import hashlib
-import io
 import json
 import math
 import os
 import re
 import signal
-import sys
 import threading
 import time
 import weakref
-import zipfile
-import zlib
 from pathlib import Path
 from typing import Any
 
@@ -46,40 +29,44 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from quadteam.config import ScenarioConfig, from_dict
 from quadteam.env import TeamEnv
-from quadteam.fileio import atomic_savez_compressed, atomic_write_text, remove_stray_temporaries
+from quadteam.fileio import atomic_savez_compressed, atomic_write_text
 from quadteam.ppo import checkpoint
 from quadteam.ppo.train import TrainConfig, TrainState, iteration_key, make_train
-
-CONFIG_FILE = "config.json"
-METRICS_FILE = "metrics.jsonl"
-METRICS_ARCHIVE = METRICS_FILE + ".gz"
-POLICY_FILE = "policy.npz"
-LOCK_FILE = ".lock"
-CHECKPOINT_DIR = "checkpoints"
-INIT_FILE = "init_from.json"
-_STATS_KEYS = ("normalizer/mean", "normalizer/var", "normalizer/count")
+from quadteam.rundir import (  # noqa: F401 - the run directory's names, re-exported
+    _STATS_KEYS,
+    CHECKPOINT_DIR,
+    CONFIG_FILE,
+    INIT_FILE,
+    LOCK_FILE,
+    METRICS_ARCHIVE,
+    METRICS_FILE,
+    POLICY_FILE,
+    MetricsUnreadable,
+    MetricWriter,
+    RunDirInUse,
+    RunStorageError,
+    claim,
+    fit_policy,
+    load_config,
+    load_policy,
+    load_run_info,
+    metrics_path,
+    python_command,
+    read_metrics,
+    read_policy_arrays,
+    resume_metrics,
+    save_config,
+    truncate_metrics,
+)
 
 
 class TrainingDiverged(RuntimeError):
     """The loss became non-finite."""
 
 
-class MetricsUnreadable(ValueError):
-    """A run's metrics file is damaged, or two copies of it disagree."""
-
-
-class RunDirInUse(RuntimeError):
-    """Another process is training into the same run directory."""
-
-
 class WarmStartMismatch(ValueError):
     """The policy to start from does not fit this run's networks."""
-
-
-class RunStorageError(OSError):
-    """A run directory that cannot be written (read-only, full, gone)."""
 
 
 class NothingToResume(checkpoint.CheckpointError):
@@ -234,7 +221,7 @@ class WarmStart:
 
     def _fit(self, template):
         try:
-            return _fit_policy(self.arrays, template, self.path)
+            return fit_policy(self.arrays, template, self.path)
         except ValueError as e:
             raise WarmStartMismatch(
                 f"--init-from {e} (the run it came from had other network widths, layout, "
@@ -326,129 +313,6 @@ class TrainingInterrupted(RuntimeError):
     def exit_code(self) -> int:
         """The shell's convention for a death by this signal (130 for SIGINT, 143 for SIGTERM)."""
         return 128 + self.signum
-
-
-def python_command() -> str:
-    """How to call this Python again in a printed hint: ``.venv/bin/python`` when
-    running from the project's virtual environment, else ``python``."""
-    exe = Path(sys.executable)
-    try:
-        rel = exe.relative_to(Path.cwd())
-    except ValueError:
-        return "python"
-    return str(rel) if rel.parts and rel.parts[0] == ".venv" else "python"
-
-
-def claim(run_dir: Path):
-    """Claims ``run_dir`` for this process; returns the open lock file (close it to release).
-
-    ``flock`` rather than a marker file: the kernel drops the lock when the
-    process dies however it dies, so a crashed or killed run never leaves the
-    directory stuck, and a second writer is refused at once.
-    """
-    run_dir = Path(run_dir)
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        f = (run_dir / LOCK_FILE).open("a+")
-    except OSError as e:
-        raise RunStorageError(
-            f"cannot write in {run_dir}: {e.strerror or e} (a run directory must be writable; "
-            "choose another --run-dir, or copy the run somewhere writable)"
-        ) from None
-    try:
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        f.seek(0)
-        holder = f.read().strip()
-        f.close()
-        raise RunDirInUse(
-            f"{run_dir} is in use by another training"
-            f"{f' (pid {holder})' if holder else ''}; wait for it or choose another --run-dir"
-        ) from None
-    try:
-        f.truncate(0)
-        f.write(f"{os.getpid()}\n")
-        f.flush()
-    except OSError as e:  # a full disk where the lock file itself could still be opened
-        with contextlib.suppress(OSError):  # closing flushes again, and fails again
-            f.close()
-        raise RunStorageError(f"cannot write in {run_dir}: {e.strerror or e}") from None
-    # Owned now: what a writer killed mid-write left behind can go (its target is intact).
-    for sub in (run_dir, run_dir / "eval"):
-        if sub.is_dir():
-            remove_stray_temporaries(sub)
-    return f
-
-
-def metrics_path(run_dir: Path) -> Path | None:
-    """The run's metrics file: ``metrics.jsonl``, its gzipped ``metrics.jsonl.gz``, or None."""
-    plain, packed = Path(run_dir) / METRICS_FILE, Path(run_dir) / METRICS_ARCHIVE
-    if plain.exists() and packed.exists():
-        raise MetricsUnreadable(
-            f"{run_dir} holds both {METRICS_FILE} and {METRICS_ARCHIVE}: keep one"
-        )
-    return plain if plain.exists() else packed if packed.exists() else None
-
-
-def _read_rows(path: Path) -> list[dict[str, Any]]:
-    """One metrics file's rows, skipping a torn last line (a run killed mid-write)."""
-    packed = path.suffix == ".gz"
-    try:
-        text = gzip.decompress(path.read_bytes()).decode() if packed else path.read_text()
-    except (OSError, EOFError, zlib.error, UnicodeDecodeError) as e:  # BadGzipFile: an OSError
-        what = "gzipped JSON lines" if packed else "text"
-        raise MetricsUnreadable(f"{path}: not readable as {what} ({e})") from None
-    lines = [x for x in text.splitlines() if x.strip()]
-    rows = []
-    for i, line in enumerate(lines):
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            if i == len(lines) - 1:
-                break  # only the last line can be half-written; anything else is damage
-            raise MetricsUnreadable(f"{path}: line {i + 1} is not JSON") from None
-    return rows
-
-
-def read_metrics(run_dir: Path) -> list[dict[str, Any]]:
-    """The rows of ``metrics.jsonl`` (or ``.gz``), skipping a torn last line (killed mid-write)."""
-    path = metrics_path(run_dir)
-    return [] if path is None else _read_rows(path)
-
-
-def resume_metrics(run_dir: Path) -> list[dict[str, Any]]:
-    """The rows a resumed run continues, checked before anything is written.
-
-    Like :func:`read_metrics`, but both files may be there when an earlier
-    resume was killed while unpacking the archive: then ``metrics.jsonl``
-    must hold a prefix of the archive's rows, and the archive's are used.
-    """
-    plain, packed = Path(run_dir) / METRICS_FILE, Path(run_dir) / METRICS_ARCHIVE
-    if not (plain.exists() and packed.exists()):
-        return read_metrics(run_dir)
-    rows, partial = _read_rows(packed), _read_rows(plain)
-    if rows[: len(partial)] != partial:
-        raise MetricsUnreadable(
-            f"{run_dir} holds both {METRICS_FILE} and {METRICS_ARCHIVE} and they differ: "
-            "keep the one the run should continue"
-        )
-    return rows
-
-
-def truncate_metrics(run_dir: Path, iteration: int) -> None:
-    """Keeps the rows of iterations <= ``iteration`` (and drops a torn last line).
-
-    A run killed after logging but before its next checkpoint would otherwise
-    log those iterations twice when resumed from that checkpoint.  A gzipped
-    file is unpacked (written whole, then the archive removed): the resumed
-    run appends to ``metrics.jsonl``.
-    """
-    run_dir = Path(run_dir)
-    if not ((run_dir / METRICS_FILE).exists() or (run_dir / METRICS_ARCHIVE).exists()):
-        return
-    rows = [r for r in resume_metrics(run_dir) if r.get("iteration", 0) <= iteration]
-    atomic_write_text(run_dir / METRICS_FILE, "".join(json.dumps(r) + "\n" for r in rows))
-    (run_dir / METRICS_ARCHIVE).unlink(missing_ok=True)
 
 
 def latest_intact_checkpoint(run_dir: Path) -> int | None:
@@ -556,100 +420,6 @@ class _StopOnSignal:
     def __exit__(self, *exc):
         self._restore()
         return False
-
-
-def save_config(
-    run_dir: Path, scenario: ScenarioConfig, cfg: TrainConfig, run_info: dict | None = None
-) -> None:
-    """Writes config.json: the scenario, the trainer's config and the ``run``
-    table (what the command line asked of the run beyond training, such as its
-    end-of-run evaluation; kept from the file already there, updated by
-    ``run_info``), so that a resume does what the first command would have."""
-    tree = {"scenario": dataclasses.asdict(scenario), "train": dataclasses.asdict(cfg)}
-    run = {**load_run_info(run_dir), **(run_info or {})}
-    if run:
-        tree["run"] = run
-    atomic_write_text(run_dir / CONFIG_FILE, json.dumps(tree, indent=2) + "\n")
-
-
-def load_run_info(run_dir: Path) -> dict:
-    """config.json's ``run`` table ({} where there is none or no readable file)."""
-    try:
-        run = json.loads((Path(run_dir) / CONFIG_FILE).read_text()).get("run", {})
-    except (OSError, ValueError, AttributeError):
-        return {}
-    return run if isinstance(run, dict) else {}
-
-
-def load_config(run_dir: Path) -> tuple[ScenarioConfig, TrainConfig]:
-    path = Path(run_dir) / CONFIG_FILE
-    if not path.exists():
-        raise FileNotFoundError(f"{run_dir} is not a run directory: {CONFIG_FILE} is missing")
-    try:
-        tree = json.loads(path.read_text())
-        if not isinstance(tree, dict) or {"scenario", "train"} - set(tree):
-            raise ValueError("it needs a 'scenario' and a 'train' table")
-        _upgrade(tree)
-        return from_dict(ScenarioConfig, tree["scenario"]), from_dict(TrainConfig, tree["train"])
-    except (ValueError, TypeError) as e:  # json.JSONDecodeError is a ValueError
-        raise ValueError(f"{path} is not a usable run config: {e}") from None
-
-
-def _upgrade(tree: dict) -> None:
-    """Reads a config.json written before a field was renamed, in place.
-
-    ``train.policy`` became ``train.layout`` (it names a network layout).
-
-    ``scene.vertex_radius`` (vertices on a circle at 45 deg + k 90 deg, four
-    robots only) became ``scene.vertex_inset`` (vertices on a rectangle inset
-    from the payload's edges): the same layout for four robots on a square
-    payload, which is what every such run had.
-    """
-    train = tree["train"]
-    if isinstance(train, dict) and "policy" in train and "layout" not in train:
-        train["layout"] = train.pop("policy")  # TrainConfig.policy was renamed layout
-    scene = tree["scenario"].get("scene", {})
-    if isinstance(scene, dict) and "vertex_radius" in scene:
-        radius = scene.pop("vertex_radius")
-        size = scene.get("payload_size", [4.0, 4.0, 0.2])
-        if scene.get("num_agents", 4) != 4 or size[0] != size[1]:
-            raise ValueError(
-                "scene.vertex_radius is from an older layout that only four robots on a "
-                "square payload can be read from"
-            )
-        scene["vertex_inset"] = size[0] / 2 - radius / math.sqrt(2.0)
-
-
-class MetricWriter:
-    """JSONL and TensorBoard, the same numbers in both."""
-
-    def __init__(self, run_dir: Path, purge_step: int | None = None):
-        """``purge_step``: on resume, the first iteration logged again.  JSONL is
-        truncated to the checkpoint (:func:`truncate_metrics`); TensorBoard's
-        files cannot be, so the writer marks the steps from there on as purged
-        and TensorBoard drops the old run's events at those steps."""
-        self._jsonl = (run_dir / METRICS_FILE).open("a")
-        try:
-            from tensorboardX import SummaryWriter
-
-            self._tb = SummaryWriter(str(run_dir / "tb"), purge_step=purge_step)
-        except ImportError:  # TensorBoard logging is optional
-            self._tb = None
-
-    def write(self, step: int, metrics: dict[str, Any]) -> None:
-        self._jsonl.write(json.dumps(metrics) + "\n")
-        self._jsonl.flush()
-        if self._tb is not None:
-            for k, v in metrics.items():
-                if isinstance(v, int | float) and k != "iteration":
-                    self._tb.add_scalar(k, v, step)
-                elif isinstance(v, list) and k.endswith("_hist"):
-                    self._tb.add_histogram(k, np.repeat(np.arange(len(v)), np.int64(v)), step)
-
-    def close(self) -> None:
-        self._jsonl.close()
-        if self._tb is not None:
-            self._tb.close()
 
 
 def _host(metrics: dict) -> dict[str, Any]:
@@ -951,62 +721,3 @@ def export_policy(run_dir: Path, state: TrainState) -> Path:
     # Atomic: a run killed while exporting keeps its previous policy.npz loadable.
     atomic_savez_compressed(out, **flat)
     return out
-
-
-def load_policy(run_dir: Path, template_params: dict) -> tuple[dict, Any]:
-    """Reads :func:`export_policy`'s file back onto ``template_params``'s structure.
-
-    ``run_dir``: a run directory (its policy.npz) or the file itself.
-    """
-    path = Path(run_dir)
-    path = path if path.is_file() else path / POLICY_FILE
-    if not path.exists():
-        raise FileNotFoundError(f"{path} is missing: train the run to its end first")
-    return _fit_policy(read_policy_arrays(path), template_params, path)
-
-
-def read_policy_arrays(path: Path, data: bytes | None = None, what: str = "") -> dict:
-    """The arrays of a policy file, or a ValueError naming the file and what is
-    wrong with it (empty, truncated, not an ``.npz``, pickled objects, not this
-    project's).  ``data``: its bytes, where already read (and hashed)."""
-    path = Path(path)
-    data = path.read_bytes() if data is None else data
-    if not data:
-        raise ValueError(f"{what}{path}: not a readable policy file (it is empty)")
-    try:
-        loaded = np.load(io.BytesIO(data), allow_pickle=False)
-        if not isinstance(loaded, np.lib.npyio.NpzFile):  # an .npy: one bare array
-            raise ValueError("one bare array, not an .npz of named ones")
-        with loaded as f:
-            arrays = {k: np.asarray(f[k]) for k in f.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as e:
-        why = str(e).splitlines()[0] if str(e) else type(e).__name__
-        if "pickled" in why:  # numpy's guess for bytes it cannot place
-            why = "neither an .npz nor an .npy file: damaged, or something else"
-        raise ValueError(f"{what}{path}: not a readable policy file ({why})") from None
-    missing = [k for k in _STATS_KEYS if k not in arrays]
-    if missing or not any(k.startswith("policy/") for k in arrays):
-        raise ValueError(
-            f"{what}{path}: not a policy file of this project (no "
-            f"{', '.join(missing) or 'policy/ arrays'})"
-        )
-    return arrays
-
-
-def _fit_policy(arrays: dict, template_params: dict, path: Path) -> tuple[dict, Any]:
-    """The policy trees of ``arrays`` on ``template_params``'s structure, and the stats."""
-    from quadteam.ppo.normalizer import RunningStats
-
-    leaves = []
-    for p, leaf in jax.tree_util.tree_leaves_with_path(template_params["policy"]):
-        key = "policy/" + jax.tree_util.keystr(p)
-        if key not in arrays or arrays[key].shape != leaf.shape:
-            raise ValueError(f"{path} does not fit this network: {key}")
-        leaves.append(arrays[key])
-    policy = jax.tree_util.tree_unflatten(jax.tree.structure(template_params["policy"]), leaves)
-    if any(k not in arrays for k in _STATS_KEYS):
-        raise ValueError(f"{path} holds no observation statistics ({', '.join(_STATS_KEYS)})")
-    stats = RunningStats(
-        arrays["normalizer/count"], arrays["normalizer/mean"], arrays["normalizer/var"]
-    )
-    return {**template_params, "policy": policy}, stats

@@ -1,0 +1,35 @@
+"""The layers import only what they need: reading runs and plotting them loads
+no training loop, no orbax (and the plots no JAX at all); the deployed team's
+runner no JAX (tests/test_play.py runs it)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+HEAVY = ("jax", "flax", "optax", "orbax", "brax", "quadteam.ppo.runner", "quadteam.ppo.checkpoint")
+
+
+def _loaded_after(module: str) -> list[str]:
+    code = (
+        f"import sys, json; import {module}\n"
+        f"print(json.dumps(sorted(m for m in sys.modules if m in {HEAVY!r} "
+        f"or m.split('.')[0] in {HEAVY!r})))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("module", ["quadteam.results", "quadteam.rundir", "quadteam.play"])
+def test_reading_runs_and_plotting_load_no_jax(module):
+    assert _loaded_after(module) == []
+
+
+def test_evaluation_loads_no_training_loop_and_no_orbax():
+    loaded = _loaded_after("quadteam.evaluate")
+    assert "jax" in loaded  # it rolls the policy out under JAX
+    assert not {"orbax", "quadteam.ppo.runner", "quadteam.ppo.checkpoint"} & set(loaded), loaded

@@ -33,7 +33,14 @@ COLUMNS = (
 
 @dataclasses.dataclass(frozen=True)
 class SweepConfig:
-    """The grid; ``None`` in a list means the run's own value."""
+    """The grid, and how each of its evaluations rolls out.
+
+    ``None`` in a list means the run's own value.  ``rollout`` is every
+    cell's :class:`EvalConfig` but for the three quantities the grid sets
+    (scenario, terrain level, starts, seed, backend, perturbations: one
+    place, the evaluation's own fields, for ``train.evaluate`` and
+    ``train.sweep`` alike).
+    """
 
     masses: tuple[float, ...] = (8.0,)
     """Payload masses (kg)."""
@@ -41,24 +48,8 @@ class SweepConfig:
     """Commanded forward speeds (m/s); None: the middle of the run's range."""
     yaw_rates: tuple[float | None, ...] = (None,)
     """Commanded yaw rates (rad/s); None: the middle of the run's range."""
-    scenario: str | None = None
-    level: int | None = None
-    episodes: int = 16
-    seed: int = 0
-    backend: str = "auto"
-    deterministic: bool = True
-    """Act with the policy's mean (False: sample its noise)."""
-    joint_noise: float = EvalConfig.joint_noise
-    """Joint-angle noise at each episode's start (rad; :class:`EvalConfig`)."""
-    push_speed: float = EvalConfig.push_speed
-    """Payload kicks (m/s) every ``push_every_s`` (:class:`EvalConfig`)."""
-    push_every_s: float = EvalConfig.push_every_s
-    obs_noise_scale: float = EvalConfig.obs_noise_scale
-    """Sensor noise, a multiple of the reference (:class:`EvalConfig`)."""
-    ground_friction: float | None = EvalConfig.ground_friction
-    """Terrain-foot friction (:class:`EvalConfig`)."""
-    payload_com_offset: float = EvalConfig.payload_com_offset
-    """The payload's centre-of-mass offset (m; :class:`EvalConfig`)."""
+    rollout: EvalConfig = EvalConfig()
+    """Every cell's evaluation, its mass and command set by the grid."""
     name: str = "sweep"
     """File stem of the table under ``run_dir/sweep/``."""
 
@@ -72,6 +63,18 @@ class SweepConfig:
             raise ValueError(
                 f"name={self.name!r} must be a plain file stem (no '/', not starting with '.')"
             )
+        set_by_grid = [f for f in ("payload_mass", "forward_speed", "yaw_rate")
+                       if getattr(self.rollout, f) is not None]  # fmt: skip
+        if set_by_grid:
+            raise ValueError(f"rollout.{set_by_grid[0]} is the grid's to set (masses, speeds, "
+                             "yaw_rates), not the rollout's")  # fmt: skip
+
+    def cells(self) -> list[EvalConfig]:
+        """One evaluation per (mass, speed, yaw rate) of the grid, in order."""
+        return [
+            dataclasses.replace(self.rollout, payload_mass=m, forward_speed=v, yaw_rate=w)
+            for m, v, w in itertools.product(self.masses, self.speeds, self.yaw_rates)
+        ]
 
 
 def row(summary: dict) -> dict:
@@ -110,35 +113,14 @@ def sweep(run_dir: Path, sc: SweepConfig, progress=print, out: Path | None = Non
     run_dir = Path(run_dir)
     out = Path(out) if out is not None else run_dir
     writable_dir(out / "sweep")
-    cells = list(itertools.product(sc.masses, sc.speeds, sc.yaw_rates))
-    # Every cell checked before the first is evaluated: a bad one loses no work.
-    configs = [
-        EvalConfig(
-            scenario=sc.scenario,
-            payload_mass=mass,
-            forward_speed=speed,
-            yaw_rate=yaw,
-            level=sc.level,
-            episodes=sc.episodes,
-            seed=sc.seed,
-            backend=sc.backend,
-            deterministic=sc.deterministic,
-            joint_noise=sc.joint_noise,
-            push_speed=sc.push_speed,
-            push_every_s=sc.push_every_s,
-            obs_noise_scale=sc.obs_noise_scale,
-            ground_friction=sc.ground_friction,
-            payload_com_offset=sc.payload_com_offset,
-        )  # fmt: skip
-        for mass, speed, yaw in cells
-    ]
+    configs = sc.cells()  # every cell checked before the first is evaluated
     rows = []
     for i, ec in enumerate(configs, 1):
         summary = evaluate(run_dir, ec, video=False, out_dir=out / "eval")
         rows.append(row(summary))
         r = rows[-1]
         progress(
-            f"[{i}/{len(cells)}] {ec.payload_mass:g} kg, {r['forward_speed']:g} m/s, "
+            f"[{i}/{len(configs)}] {ec.payload_mass:g} kg, {r['forward_speed']:g} m/s, "
             f"{r['yaw_rate']:g} rad/s: speed {speed_text(r['mean_forward_speed'])}, "
             f"falls {r['falls']}/{r['episodes']}"
         )

@@ -19,9 +19,10 @@ import sys
 from pathlib import Path
 
 from quadteam import results
+from quadteam.evaluate import EvalConfig
 from quadteam.sweep import SweepConfig, sweep
 from train import restore_interrupts
-from train.evaluate import add_rollout_args, os_error_line
+from train.evaluate import add_rollout_args, os_error_line, rollout_fields
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,12 +50,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
             masses=tuple(args.masses),
             speeds=tuple(args.speeds) if args.speeds else (None,),
             yaw_rates=tuple(args.yaw_rates) if args.yaw_rates else (None,),
-            scenario=args.scenario, level=args.level, episodes=args.episodes, seed=args.seed,
-            backend=args.backend, name=args.name, deterministic=not args.stochastic,
-            joint_noise=args.joint_noise, push_speed=args.push_speed,
-            push_every_s=args.push_every, obs_noise_scale=args.obs_noise,
-            ground_friction=args.ground_friction, payload_com_offset=args.payload_com_offset,
-        )  # fmt: skip
+            rollout=EvalConfig(scenario=args.scenario, level=args.level, **rollout_fields(args)),
+            name=args.name,
+        )
         rows = sweep(args.run_dir, sc, out=args.out)
     except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None

@@ -19,7 +19,7 @@ BACKENDS ?= mujoco mjx
 SCENARIOS ?= straight straight-robust
 BENCH_ARGS ?=
 
-.PHONY: setup test test-fast lint format train bench clean
+.PHONY: setup test test-fast lint format train bench results clean
 
 setup: $(STAMP)
 
@@ -57,6 +57,11 @@ train: setup
 
 bench: setup
 	$(PY) -m quadteam.benchmark --scenario $(SCENARIOS) --backend $(BACKENDS) --batch $(BATCH) --steps $(STEPS) $(BENCH_ARGS) --out bench/results/bench.local.json
+
+# Every headline evaluation of RESULTS.md made again, checked against the
+# committed numbers, and its figures redrawn (about 10 min on 2 cores).
+results: setup
+	$(PY) -m train.results $(ARGS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -34,6 +34,7 @@ BACKS = {
     "fig8-polished": "row 4: decentralized against centralized (Fig. 8)",
     "terrain-finetuned-long-resumed": "row 5: rough terrain (Fig. 6); also the world test",
     "seeds-straight.png": "lab log 2b: learning curves of the three straight seeds",
+    "headlines.toml": "make results: the evaluations it makes again and checks",
 }
 
 
@@ -51,10 +52,28 @@ def _entry(path: Path) -> str:
     return name
 
 
+def _ignored(root: Path) -> set[Path]:
+    """Files under ``root`` that git ignores (an evaluation's trajectories, say):
+    on disk here, in no clone, so in no manifest.  Empty where git is absent."""
+    import subprocess
+
+    try:
+        r = subprocess.run(
+            ["git", "ls-files", "--others", "--ignored", "--exclude-standard", "-z", "."],
+            cwd=root, capture_output=True, check=True,
+        )  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        return set()
+    return {(root / name).resolve() for name in r.stdout.decode().split("\0") if name}
+
+
 def build(root: Path = ROOT) -> dict:
-    """The manifest of ``root`` as it is: size, SHA-256 and what each file backs."""
+    """The manifest of ``root`` as it is: size, SHA-256 and what each file backs
+    (files git ignores left out)."""
     files = {}
-    for path in sorted(p for p in root.rglob("*") if p.is_file() and p.name != MANIFEST):
+    ignored = _ignored(root)
+    paths = (p for p in root.rglob("*") if p.is_file() and p.name != MANIFEST)
+    for path in sorted(p for p in paths if p.resolve() not in ignored):
         data = path.read_bytes()
         key = _entry(path)
         files[str(path.relative_to(root))] = {

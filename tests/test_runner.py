@@ -393,3 +393,21 @@ def test_video_renders_or_says_why_not(runs_c, capsys):
         assert "OpenGL" in capsys.readouterr().out
     else:
         assert Path(out).exists() and Path(out).stat().st_size > 0
+
+
+def test_the_resume_rule_holds_for_the_library_as_for_the_command_line(tmp_path):
+    """runner.check_resume (what runner.train(resume=True) calls) refuses a
+    setting the checkpoint fixes, before anything is read of the checkpoint,
+    and lets a resumable one through (to the next check: no checkpoint here)."""
+    import dataclasses
+
+    run = tmp_path / "run"
+    run.mkdir()
+    recipe = Path(__file__).resolve().parent.parent / "results" / "recipe-S0"
+    (run / "config.json").write_text((recipe / "config.json").read_text())
+    _, cfg = runner.load_config(run)
+    with pytest.raises(ValueError, match=r"num_envs=64 cannot change on resume .*num_envs=256"):
+        runner.check_resume(run, dataclasses.replace(cfg, num_envs=64))
+    with pytest.raises(runner.NothingToResume, match="no complete checkpoint"):
+        runner.check_resume(run, dataclasses.replace(cfg, learning_rate=1e-5))
+    assert not (run / "checkpoints").exists()  # the refusal wrote nothing

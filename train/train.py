@@ -37,7 +37,7 @@ from quadteam.evaluate import end_of_run, report
 from quadteam.ppo import runner
 from quadteam.ppo.checkpoint import CheckpointError
 from quadteam.ppo.networks import NetworkConfig
-from quadteam.ppo.train import TrainConfig
+from quadteam.ppo.train import RESUMABLE, TrainConfig
 from train import restore_interrupts
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
@@ -195,22 +195,6 @@ def _attach_negative_numbers(argv: list[str]) -> list[str]:
         else:
             out.append(tok)
     return out
-
-
-# What --resume may change: fields that steer the updates from here on.  The
-# others fix the state a checkpoint holds (its shapes, its key, its
-# statistics) or only act at the start, so a changed value would be ignored
-# or would not fit: resume refuses them by name.
-RESUMABLE = frozenset(
-    {
-        "num_epochs", "num_minibatches", "num_iterations", "discount", "gae_lambda",
-        "learning_rate", "learning_rate_schedule", "desired_kl", "clip_epsilon",
-        "vf_coefficient", "entropy_cost", "max_grad_norm", "reward_scaling",
-        "curriculum_every", "checkpoint_every", "keep_checkpoints", "log_every",
-        "value_warmup_iterations", "value_warmup_learning_rate",
-        "std_anneal_to", "std_anneal_start", "std_anneal_end",
-    }
-)  # fmt: skip
 
 
 def _resume_overrides(args, train_cfg: TrainConfig) -> dict:

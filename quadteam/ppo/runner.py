@@ -32,7 +32,13 @@ from tqdm.auto import tqdm
 from quadteam.env import TeamEnv
 from quadteam.fileio import atomic_savez_compressed, atomic_write_text
 from quadteam.ppo import checkpoint
-from quadteam.ppo.train import TrainConfig, TrainState, iteration_key, make_train
+from quadteam.ppo.train import (
+    TrainConfig,
+    TrainState,
+    fixed_changes,
+    iteration_key,
+    make_train,
+)
 from quadteam.rundir import (  # noqa: F401 - the run directory's names, re-exported
     _STATS_KEYS,
     CHECKPOINT_DIR,
@@ -334,8 +340,11 @@ def check_resume(run_dir: Path, cfg: TrainConfig, check_lock: bool = True) -> in
     """The iteration a resume of ``run_dir`` to ``cfg.num_iterations`` starts from.
 
     Checked before anything is built or written: damaged metrics
-    (:class:`MetricsUnreadable`), no complete checkpoint, or nothing left to
-    train (:class:`NothingToResume`); a run that already has every iteration
+    (:class:`MetricsUnreadable`), a setting the checkpoint fixes that ``cfg``
+    changes (a ValueError naming it: the resume rule,
+    :data:`quadteam.ppo.train.RESUMABLE`, whoever asks for the resume), no
+    complete checkpoint, or nothing left to train (:class:`NothingToResume`);
+    a run that already has every iteration
     raises :class:`RunFinished`.
     """
     run_dir = Path(run_dir)
@@ -344,6 +353,15 @@ def check_resume(run_dir: Path, cfg: TrainConfig, check_lock: bool = True) -> in
     if check_lock and (run_dir / LOCK_FILE).exists():
         claim(run_dir).close()
     resume_metrics(run_dir)
+    _, recorded = load_config(run_dir)
+    fixed = fixed_changes(recorded, cfg)
+    if fixed:
+        name = fixed[0]
+        raise ValueError(
+            f"{name}={getattr(cfg, name)!r} cannot change on resume ({run_dir} has "
+            f"{name}={getattr(recorded, name)!r}: its checkpoint holds state of that "
+            "setting); start a new run to change it"
+        )
     done = latest_intact_checkpoint(run_dir)
     if done is None:
         hint = (f"; to train on from its policy, start a new run with --init-from {run_dir}"

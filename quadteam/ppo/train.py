@@ -325,6 +325,31 @@ def iteration_key(cfg: TrainConfig) -> TrainConfig:
     return dataclasses.replace(cfg, **cleared)
 
 
+# What a resume may change: the fields that steer the updates from here on.
+# The others fix the state a checkpoint holds (its shapes, its key, its
+# statistics) or act only at the start, so a changed value would be ignored
+# or would not fit.
+RESUMABLE = frozenset(
+    {
+        "num_epochs", "num_minibatches", "num_iterations", "discount", "gae_lambda",
+        "learning_rate", "learning_rate_schedule", "desired_kl", "clip_epsilon",
+        "vf_coefficient", "entropy_cost", "max_grad_norm", "reward_scaling",
+        "curriculum_every", "checkpoint_every", "keep_checkpoints", "log_every",
+        "value_warmup_iterations", "value_warmup_learning_rate",
+        "std_anneal_to", "std_anneal_start", "std_anneal_end",
+    }
+)  # fmt: skip
+
+
+def fixed_changes(recorded: TrainConfig, cfg: TrainConfig) -> list[str]:
+    """The fields ``cfg`` changes from the run's ``recorded`` config that a
+    resume may not change (not in :data:`RESUMABLE`), in field order."""
+    return [
+        f.name for f in dataclasses.fields(TrainConfig)
+        if f.name not in RESUMABLE and getattr(recorded, f.name) != getattr(cfg, f.name)
+    ]  # fmt: skip
+
+
 def make_train(env: Any, cfg: TrainConfig) -> Trainer:
     """Builds the PPO trainer of ``cfg`` for ``env`` (see the module docstring)."""
     nets = make_networks(env, cfg)

@@ -75,6 +75,10 @@ COMMAND_LIMITS = (
 )
 
 
+MAX_ACTION_DELAY = 3
+"""Control steps of action latency a scenario may ask for (30 ms)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class TargetConfig:
     """Constants of the tracking targets (Eq. 3 and Table III)."""
@@ -220,6 +224,12 @@ class ScenarioConfig:
     """Physics: ``mjx`` (MuJoCo MJX, jitted), ``mujoco`` (MuJoCo C on every CPU
     core) or ``auto`` (``mujoco`` on a CPU, ``mjx`` on an accelerator); see
     :mod:`quadteam.physics`."""
+    action_delay: int = 0
+    """Control steps between a policy's action and the PD controller acting on
+    it: 0 (the paper's) applies each action in the step it is computed; 1 is
+    a one-step (10 ms) latency, as a real team's sensing, inference and
+    communication add; the controller holds the standing pose until the
+    first action arrives."""
     reset_joint_noise: float = 0.0
     """Half-width (rad) of a uniform draw added to each robot's 12 joint angles
     at every reset, a draw per environment and episode.  0 (the default, as
@@ -233,6 +243,7 @@ class ScenarioConfig:
             {
                 "episode_length": at_least(1),
                 "reset_joint_noise": between(0.0, 0.5),
+                "action_delay": between(0, MAX_ACTION_DELAY),
                 "action_scale": POSITIVE,
                 "backend": one_of(BACKENDS),
                 "reward_aggregation": one_of(AGGREGATIONS),

@@ -231,6 +231,8 @@ class TeamEnv:
         }
         if self._resample_steps:  # only then: the paper's scenarios keep their state's layout
             info["commanded_distance"] = jp.zeros(())
+        if cfg.action_delay:  # the actions on their way to the controller, oldest first
+            info["action_queue"] = jp.zeros((cfg.action_delay, self.num_agents, self.action_size))
         if self.randomizer is not None:  # this episode's world: {quantity: draw}
             info["randomize"] = self.randomizer.draw(key_randomize)
         return data, info
@@ -271,6 +273,10 @@ class TeamEnv:
         if self._resample_steps:
             info = self._joystick(info)
         action = self._check_action(action)
+        if cfg.action_delay:  # the controller acts on the action of action_delay steps ago
+            queue = info["action_queue"]
+            info = {**info, "action_queue": jp.concatenate([queue[1:], action[None]])}
+            action = queue[0]
         data = state.data.replace(ctrl=self._ctrl(state.data.ctrl, action))
         if cfg.push.on:
             data, info = self._push(data, info)

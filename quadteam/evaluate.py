@@ -27,6 +27,7 @@ import numpy as np
 from quadteam import metrics, physics, rewards, rundir, spatial
 from quadteam.config import (
     COMMAND_LIMITS,
+    MAX_ACTION_DELAY,
     REFERENCE_OBS_NOISE,
     load_scenario,
     override_scenario,
@@ -85,6 +86,9 @@ class EvalConfig:
     """Terrain-foot sliding friction; default the scene's (0.7)."""
     payload_com_offset: float = 0.0
     """The payload's centre of mass moved this far (m) along its own x axis."""
+    action_delay: int | None = None
+    """Control steps of action latency (``ScenarioConfig.action_delay``);
+    default the run's own (0 unless it trained with one)."""
 
     def __post_init__(self):
         if not 0 <= self.push_speed <= 2.0:
@@ -101,6 +105,9 @@ class EvalConfig:
             raise ValueError(
                 f"payload_com_offset={self.payload_com_offset} must lie in [{lo:g}, {hi:g}] m"
             )
+        if self.action_delay is not None and not 0 <= self.action_delay <= MAX_ACTION_DELAY:
+            raise ValueError(f"action_delay={self.action_delay} must lie in [0, "
+                             f"{MAX_ACTION_DELAY}] control steps")  # fmt: skip
         if self.terrain_seed is not None and self.terrain_seed < 0:
             raise ValueError(f"terrain_seed={self.terrain_seed} must be >= 0")
         if not 0 <= self.joint_noise <= 0.5:
@@ -142,6 +149,8 @@ def eval_env(run_dir: Path, ec: EvalConfig) -> TeamEnv:
     overrides["terrain.curriculum"] = "fixed"
     overrides["backend"] = physics.resolve_backend(ec.backend)
     overrides["reset_joint_noise"] = ec.joint_noise
+    if ec.action_delay is not None:
+        overrides["action_delay"] = ec.action_delay
     if ec.terrain_seed is not None:
         overrides["terrain.seed"] = ec.terrain_seed
     # Perturbations are the evaluation's own: off unless named, whatever the run trained with.
@@ -217,6 +226,8 @@ def evaluate(
         "obs_noise_scale": ec.obs_noise_scale,
         "ground_friction": ec.ground_friction,  # None: the scene's (scene.friction)
         "payload_com_offset": ec.payload_com_offset,
+        "action_delay": env.config.action_delay,
+        "trained_action_delay": trained.action_delay,
         "trained_randomize": {
             q: list(getattr(trained.randomize, q)) for q in trained.randomize.active
         },
@@ -293,6 +304,9 @@ def outside_training(summary: dict, trained) -> list[str]:
                      f"{trained.terrain.seed}'s")  # fmt: skip
     if summary["scenario"] != trained.name:
         notes.append(f"scenario {summary['scenario']}, trained on {trained.name}")
+    if summary.get("action_delay", 0) != trained.action_delay:
+        notes.append(f"action delay {summary['action_delay']} control steps, trained with "
+                     f"{trained.action_delay}")  # fmt: skip
     return notes
 
 
@@ -424,6 +438,7 @@ def _tag(s: dict) -> str:
         f"{'_o{:g}'.format(s['obs_noise_scale']) if s.get('obs_noise_scale') else ''}"
         f"{'_f{:g}'.format(s['ground_friction']) if s.get('ground_friction') is not None else ''}"
         f"{'_c{:g}'.format(s['payload_com_offset']) if s.get('payload_com_offset') else ''}"
+        f"{'_d{}'.format(s['action_delay']) if s.get('action_delay') else ''}"
         f"_n{s['episodes']}_s{s['seed']}"
     )
 

@@ -231,6 +231,7 @@ def world_description(scenario) -> dict[str, Any]:
         "episode_length": scenario.episode_length,
         "action_scale": scenario.action_scale,
         "reset_joint_noise": scenario.reset_joint_noise,
+        "action_delay": scenario.action_delay,  # control steps before an action acts
         # Rough ground: the top level's terrains, in terrain.npz; none on a plane.
         "terrain": None if not any(terrain.zscales) else {
             "file": TERRAIN_FILE, "level": terrain.num_levels - 1,

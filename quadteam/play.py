@@ -158,6 +158,7 @@ class World:
             self.limits = w["command_limits"]
             self.episode_length = int(w["episode_length"])
             self.action_scale = float(w["action_scale"])
+            self.action_delay = int(w.get("action_delay", 0))  # exports before it had none
             rough = w["terrain"]
         except KeyError as e:
             raise PlayError(
@@ -274,6 +275,10 @@ def play(
     obs = np.stack([world.observe(d, v, command, fresh=True)[0] for d, v in starts])
     steps, n_agents = world.episode_length, world.sc.num_agents
     alive = np.ones(episodes, bool)
+    # The joint targets on their way to the controller (the env's action_delay),
+    # oldest first; the standing pose until the first action arrives.
+    standing = np.broadcast_to(world.standing, (world.action_delay, episodes, n_agents, 12))
+    queue = list(standing)
     log = {k: np.zeros((steps, episodes)) for k in ("alive", "forward_speed", "yaw_rate")}
     log["agent_tilt"] = np.zeros((steps, episodes, n_agents))
     events = {k: 0 for k in ("fall", "payload_drop", "payload_tilt", "nan")}
@@ -282,6 +287,9 @@ def play(
         t0 = time.perf_counter()
         action = team.act(obs)
         t_policy += time.perf_counter() - t0
+        if queue:
+            queue.append(action)
+            action = queue.pop(0)
         for e in np.flatnonzero(alive):
             played += 1
             d, variant = starts[e]
@@ -321,6 +329,7 @@ def play(
         "outside_training": notes,
         "seed": seed,
         "joint_noise": joint_noise,
+        "action_delay": world.action_delay,
         "episodes": episodes,
         "falls": falls,
         "fall_rate_95ci": list(metrics.fall_rate_interval(falls, episodes)),

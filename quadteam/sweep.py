@@ -23,7 +23,7 @@ from quadteam.fileio import atomic_write_text
 COLUMNS = (
     "scenario", "backend", "trained_backend", "deterministic", "payload_mass", "forward_speed",
     "yaw_rate", "zscale", "joint_noise", "push_speed", "obs_noise_scale", "ground_friction",
-    "payload_com_offset",
+    "payload_com_offset", "action_delay",
     "episodes", "falls", "payload_drops", "mean_forward_speed", "mean_yaw_rate",
     "speed_settling_time", "speed_settled", "speed_rms_error", "speed_std",
     "yaw_rate_settling_time", "yaw_rate_settled", "yaw_rate_rms_error", "joint_jerk",
@@ -94,6 +94,7 @@ def row(summary: dict) -> dict:
         "obs_noise_scale": summary.get("obs_noise_scale", 0.0),
         "ground_friction": summary.get("ground_friction"),
         "payload_com_offset": summary.get("payload_com_offset", 0.0),
+        "action_delay": summary.get("action_delay", 0),
         "episodes": summary["episodes"],
         "falls": summary["falls"],
         "payload_drops": summary["events"].get("event/payload_drop", 0),

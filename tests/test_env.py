@@ -397,3 +397,26 @@ def test_sensor_noise_perturbs_only_its_blocks_the_same_in_every_row():
         assert np.abs(diff[:, 4 * observations.AGENT_SIZE :]).max() < 1e-6  # payload block
     first = np.asarray(b.obs - a.obs)[0, q]
     assert not np.allclose(first, np.asarray(b1.obs - a1.obs)[0, q])  # a new draw each step
+
+
+def test_an_action_delay_holds_each_action_back_its_steps():
+    """action_delay = 1: the PD controller acts on the previous step's action
+    (the standing pose before the first arrives); 0 keeps the paper's state
+    layout and acts at once.  Refused beyond 3 steps, in one line."""
+    env = quadteam.make_env("straight", action_delay=1, backend="mujoco")
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    act = env.index.actuators.ravel()
+    standing = np.tile(scene.STANDING_POSE, env.num_agents)
+    state = reset(jax.random.PRNGKey(0))
+    first, second = jp.full((4, 12), 0.3), jp.full((4, 12), -0.2)
+    state = step(state, first)
+    np.testing.assert_allclose(np.asarray(state.data.ctrl)[act], standing, atol=1e-6)
+    state = step(state, second)
+    np.testing.assert_allclose(np.asarray(state.data.ctrl)[act], standing + 0.5 * 0.3, atol=1e-6)
+    np.testing.assert_allclose(state.info["action_queue"], second[None])
+    assert (
+        "action_queue"
+        not in quadteam.make_env("straight", backend="mujoco").reset(jax.random.PRNGKey(0)).info
+    )
+    with pytest.raises(ValueError, match="action_delay"):
+        quadteam.make_env("straight", action_delay=4)

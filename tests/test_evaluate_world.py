@@ -152,3 +152,27 @@ def test_a_run_with_another_payload_size_and_terrain_seed_is_evaluated_in_that_w
         np.asarray(env.heights_at(np.int32(top), np.int32(0))),
         np.asarray(own.heights_at(np.int32(top), np.int32(0))),
     )
+
+
+def test_an_action_delay_is_the_runs_own_unless_the_evaluation_names_one(terrain_run):
+    """A run's latency carries into its evaluation; --action-delay names
+    another, recorded in the summary's name and flagged as outside training."""
+    from quadteam.evaluate import _tag, outside_training
+    from train import evaluate as evaluate_cli
+
+    tree = json.loads((terrain_run / "config.json").read_text())
+    tree["scenario"]["action_delay"] = 1
+    (terrain_run / "config.json").write_text(json.dumps(tree))
+    trained, _ = runner.load_config(terrain_run)
+    assert eval_env(terrain_run, EvalConfig()).config.action_delay == 1
+    assert eval_env(terrain_run, EvalConfig(action_delay=0)).config.action_delay == 0
+    summary = {"scenario": "terrain", "payload_mass": 8.0, "zscale": 0.5, "backend": "mujoco",
+               "deterministic": True, "episodes": 16, "seed": 0, "joint_noise": 0.05,
+               "command": {"forward_speed": 0.75, "yaw_rate": 0.0}, "action_delay": 2,
+               "terrain_seed": trained.terrain.seed, "level": 10}  # fmt: skip
+    assert "_d2_" in _tag(summary) and "_d" not in _tag({**summary, "action_delay": 0})
+    assert "action delay 2 control steps, trained with 1" in outside_training(summary, trained)
+    args = evaluate_cli.build_parser().parse_args(["run", "--action-delay", "2"])
+    assert evaluate_cli.rollout_fields(args)["action_delay"] == 2
+    with pytest.raises(ValueError, match=r"action_delay=7 must lie in \[0, 3\]"):
+        EvalConfig(action_delay=7)

@@ -57,6 +57,11 @@ def add_rollout_args(p: argparse.ArgumentParser) -> None:
         "--payload-com-offset", type=float, default=0.0, metavar="M",
         help="move the payload's centre of mass this far along its x axis (default 0)",
     )  # fmt: skip
+    p.add_argument(
+        "--action-delay", type=int, default=None, metavar="STEPS",
+        help="control steps between the policy's action and the controller (default: the "
+        "run's own, 0 unless it trained with a latency)",
+    )  # fmt: skip
 
 
 def os_error_line(e: OSError, folder: Path) -> str:
@@ -73,7 +78,7 @@ def rollout_fields(args) -> dict:
         "deterministic": not args.stochastic, "joint_noise": args.joint_noise,
         "push_speed": args.push_speed, "push_every_s": args.push_every,
         "obs_noise_scale": args.obs_noise, "ground_friction": args.ground_friction,
-        "payload_com_offset": args.payload_com_offset,
+        "payload_com_offset": args.payload_com_offset, "action_delay": args.action_delay,
     }  # fmt: skip
 
 

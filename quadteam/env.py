@@ -124,6 +124,19 @@ class TeamEnv:
     # --- model and terrain --------------------------------------------------
 
     @property
+    def episode_length(self) -> int:
+        """Control steps before truncation (:class:`quadteam.contract.TrainableEnv`)."""
+        return self.config.episode_length
+
+    @property
+    def metric_aggregation(self) -> dict[str, str]:
+        """Every key of ``state.metrics`` and how an iteration aggregates it
+        (:data:`quadteam.contract.AGGREGATIONS`): the reward terms, payload and
+        terrain readings averaged, events counted, the finished episode's
+        progress averaged over the episodes that ended."""
+        return dict(METRIC_AGGREGATION)
+
+    @property
     def mjx_model(self) -> mjx.Model:
         """The MJX model (``mjx`` backend only)."""
         return self._mjx_physics().mjx_model
@@ -505,6 +518,12 @@ METRIC_NAMES = (
     *PROGRESS,
 )
 """Every key of ``state.metrics`` (``reward/<term>`` is the weighted term)."""
+METRIC_AGGREGATION = {
+    name: "sum" if name.startswith("event/") else
+    "done_mean" if name.startswith("episode/") else "mean"
+    for name in METRIC_NAMES
+}  # fmt: skip
+"""How the trainer aggregates each metric over an iteration (:mod:`quadteam.contract`)."""
 
 
 def _check_metric_names(metrics: dict) -> None:

@@ -23,6 +23,13 @@ class PointTeam:
         self.episode_length = episode_length
         angles = 2 * jp.pi * jp.arange(num_agents) / num_agents
         self.targets = jp.stack([jp.cos(angles), jp.sin(angles)], -1)  # [A, 2]
+        # The rest of quadteam.contract.TrainableEnv: no terrain levels.
+        self.num_levels = 1
+        self.curriculum = None
+        self.metric_aggregation = {"reward/distance": "mean"}
+
+    def set_level(self, state, level):
+        return state  # one level only
 
     def _obs(self, pos):
         blocks = jp.concatenate([pos, self.targets], -1)  # [A, 4]

@@ -32,6 +32,7 @@ import optax
 from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from quadteam import contract
 from quadteam.checks import NON_NEGATIVE, POSITIVE, between, one_of, require, validate
 from quadteam.ppo import losses
 from quadteam.ppo.networks import (
@@ -369,8 +370,8 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
     batch_sharding = NamedSharding(mesh, PartitionSpec("batch"))
     replicated = NamedSharding(mesh, PartitionSpec())
     per_agent_clip = LAYOUT_REGISTRY[cfg.layout].per_agent_trees
-    num_levels = getattr(env, "num_levels", 1)
-    schedule = getattr(env, "curriculum", None)  # an env without terrain levels has none
+    num_levels = env.num_levels  # the environment's contract: quadteam.contract.TrainableEnv
+    schedule = env.curriculum  # None for an environment without terrain levels
     if schedule is not None and not schedule.is_scheduled(cfg.curriculum_every):
         schedule = None
 
@@ -519,7 +520,8 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
             normalizer = update_stats(normalizer, traj.obs.reshape(-1, *traj.obs.shape[2:]))
 
         metrics = {k: jp.mean(v) for k, v in sgd_metrics.items()}
-        metrics.update(_rollout_metrics(traj, finished, env_state, num_levels))
+        metrics.update(_rollout_metrics(traj, finished, env_state, num_levels,
+                                        env.metric_aggregation))  # fmt: skip
         metrics["loss/explained_variance"] = losses.explained_variance(values, targets)
         metrics["policy/std"] = jp.mean(jp.exp(state.params["policy"]["log_std"]))
         metrics["policy/std_ceiling"] = jp.minimum(ceiling, 1e9)  # JSON has no inf
@@ -539,15 +541,20 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
 
 def _spread_episodes(env: Any, env_state: Any, key: jax.Array) -> Any:
     """Random step counts in [0, episode_length) for a batch of fresh episodes."""
-    length = getattr(getattr(env, "config", None), "episode_length", None)
+    length = env.episode_length
     info = getattr(env_state, "info", None)
-    if length is None or not isinstance(info, dict) or "step" not in info:
+    if not isinstance(info, dict) or "step" not in info:
         return env_state  # an environment without episode clocks
     step = jax.random.randint(key, info["step"].shape, 0, length, dtype=info["step"].dtype)
     return env_state.replace(info={**info, "step": step})
 
 
-def _rollout_metrics(traj, finished, env_state, num_levels: int) -> dict[str, jax.Array]:
+def _rollout_metrics(
+    traj, finished, env_state, num_levels: int, aggregation
+) -> dict[str, jax.Array]:  # fmt: skip
+    """The iteration's metrics: the trainer's episode statistics, then every
+    metric the environment declares, aggregated as it declares
+    (:func:`quadteam.contract.aggregate`)."""
     done = traj.done
     n_done = jp.sum(done)
     out = {
@@ -556,11 +563,10 @@ def _rollout_metrics(traj, finished, env_state, num_levels: int) -> dict[str, ja
         "episode/count": n_done,
         "reward/total": jp.mean(traj.reward),
     }
-    for name, v in traj.metrics.items():
-        if name.startswith(("reward/", "payload/")):
-            out[name] = jp.mean(v)
-        elif name.startswith("event/"):
-            out[name] = jp.sum(v)  # how many episodes ended this way
+    clash = sorted(set(out) & set(aggregation))
+    if clash:
+        raise ValueError(f"the environment's metrics {clash} are names the trainer computes")
+    out.update(contract.aggregate(traj.metrics, done, aggregation))
     levels = env_state.info.get("level") if isinstance(env_state.info, dict) else None
     if levels is not None:
         hist = jp.sum(jax.nn.one_hot(levels, num_levels), axis=0)

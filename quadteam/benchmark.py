@@ -344,7 +344,7 @@ def _training_rows(
     )
 
 
-def main(argv: list[str] | None = None) -> dict:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument(
         "--scenario", nargs="+", default=["straight"],
@@ -355,7 +355,8 @@ def main(argv: list[str] | None = None) -> dict:
         "--backend", nargs="+", choices=physics.BACKENDS, default=["auto"],
         help="physics backends to measure, in one run (default auto: mujoco on a CPU)",
     )  # fmt: skip
-    p.add_argument("--batch", type=int, nargs="+", default=[64])
+    p.add_argument("--batch", "--num-envs", dest="batch", type=int, nargs="+", default=[64],
+                   help="environments stepped together (training's --num-envs)")  # fmt: skip
     p.add_argument("--steps", type=int, default=50, help="env steps per timed scan")
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--out", type=Path, default=None, help="write the results as JSON")
@@ -380,6 +381,11 @@ def main(argv: list[str] | None = None) -> dict:
         help="also time the exported team (python -m train.export): onnxruntime on one "
         "core, batch 1, and quadteam.play's whole control step (networks, MuJoCo C, observation)",
     )  # fmt: skip
+    return p
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = build_parser()
     args = p.parse_args(argv)
     for b in args.batch:
         if b < 1:

@@ -28,9 +28,22 @@ from train.evaluate import add_rollout_args, os_error_line, rollout_fields
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run_dir", type=Path)
-    p.add_argument("--masses", type=float, nargs="+", default=[8.0])
-    p.add_argument("--speeds", type=float, nargs="+", default=None)
-    p.add_argument("--yaw-rates", type=float, nargs="+", default=None)
+    # The grid's quantities under train.evaluate's names too (--payload-mass,
+    # --speed, --yaw-rate), each taking a list here.
+    p.add_argument(
+        "--masses",
+        "--payload-mass",
+        dest="masses",
+        type=float,
+        nargs="+",
+        default=[8.0],
+        metavar="KG",
+    )
+    p.add_argument(
+        "--speeds", "--speed", dest="speeds", type=float, nargs="+", default=None, metavar="M_PER_S"
+    )
+    p.add_argument("--yaw-rates", "--yaw-rate", dest="yaw_rates", type=float, nargs="+",
+                   default=None, metavar="RAD_PER_S")  # fmt: skip
     p.add_argument("--scenario", default=None)
     p.add_argument("--level", type=int, default=None, help="terrain level (zScale / 0.05)")
     p.add_argument("--name", default="sweep", help="file stem under RUN_DIR/sweep/")

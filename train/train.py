@@ -110,12 +110,19 @@ def build_parser() -> argparse.ArgumentParser:
         "--time-limit", type=float, default=None, metavar="SECONDS",
         help="stop (checkpointed) after the iteration that passes this much training time",
     )  # fmt: skip
+    p.add_argument(
+        "--payload-mass", type=float, default=None, metavar="KG",
+        help="the payload's mass (the same as --env payload_mass=KG)",
+    )  # fmt: skip
+    # One spelling for every CLI's flags: words joined by hyphens
+    # (--num-envs, as evaluate's --payload-mass); the field's own name
+    # (--num_envs) is read too.
     for f in dataclasses.fields(TrainConfig):
         if f.name == "network":
             continue
-        p.add_argument(
-            f"--{f.name}", type=_flag_type(f), default=None, help=f"(TrainConfig.{f.name})"
-        )
+        names = dict.fromkeys([f"--{f.name.replace('_', '-')}", f"--{f.name}"])
+        p.add_argument(*names, dest=f.name, type=_flag_type(f), default=None,
+                       help=f"(TrainConfig.{f.name})")  # fmt: skip
     p.add_argument(
         "--policy", dest="layout", action=_Renamed, default=None, help="old name of --layout"
     )
@@ -205,7 +212,8 @@ def _resume_overrides(args, train_cfg: TrainConfig) -> dict:
         if f.name != "network" and getattr(args, f.name) is not None
     }
     fixed = {
-        "--env": args.env, "--scenario": args.scenario, "--config": args.config,
+        "--env": args.env, "--payload-mass": args.payload_mass, "--scenario": args.scenario,
+        "--config": args.config,
         "--hidden": args.hidden, "--init-std": args.init_std,
     }  # fmt: skip
     if args.init_from is not None:
@@ -379,6 +387,8 @@ def main(argv: list[str] | None = None) -> dict:
                 raise SystemExit(f"error: --env {item!r}: expected NAME=VALUE")
             name, value = item.split("=", 1)
             env_overrides[name.strip()] = _parse_value(value.strip())
+        if args.payload_mass is not None:
+            env_overrides["payload_mass"] = args.payload_mass
         fields = dict(file_cfg.get("train", {}))
         if "policy" in fields and "layout" not in fields:
             print("note: [train] policy is now layout", file=sys.stderr, flush=True)

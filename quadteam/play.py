@@ -256,6 +256,42 @@ def play(
     if not (np.isfinite(joint_noise) and 0 <= joint_noise <= 0.5):
         raise PlayError(f"joint_noise must lie in [0, 0.5] rad, got {joint_noise!r}")
     directory = export_dir(path)
+    team, world = _load(directory, payload_mass)
+    cmd = world.trained_command
+    speed = float(np.mean(cmd["forward_speed"])) if speed is None else float(speed)
+    yaw_rate = float(np.mean(cmd["yaw_rate"])) if yaw_rate is None else float(yaw_rate)
+    notes = check_command(world, speed, yaw_rate)
+    command = np.array([speed, 0.0, yaw_rate])
+    log, run = _episodes(team, world, command, np.random.default_rng(seed), episodes,
+                         joint_noise, progress)  # fmt: skip
+    dt, alive = world.dt, log["alive"]
+    t0, t1 = (int(round(s / dt)) for s in window)
+    win = slice(t0, min(t1, world.episode_length))
+    falls = int(episodes - alive[-1].sum())
+    return {
+        "export_dir": str(directory), "scenario": world.description["scenario"],
+        "layout": team.layout, "backend": "mujoco (quadteam.play: onnxruntime, no JAX)",
+        "payload_mass": world.sc.payload_mass,
+        "command": {"forward_speed": speed, "yaw_rate": yaw_rate},
+        "trained": {"payload_mass": world.description["scene"]["payload_mass"],
+                    "forward_speed": cmd["forward_speed"], "yaw_rate": cmd["yaw_rate"]},
+        "outside_training": notes,
+        "seed": seed, "joint_noise": joint_noise, "action_delay": world.action_delay,
+        "episodes": episodes, "falls": falls,
+        "fall_rate_95ci": list(metrics.fall_rate_interval(falls, episodes)),
+        "fall_times_s": [round(x, 3) for x in metrics.fall_times(alive, dt)],
+        "fall_agents": metrics.fall_agents(log["agent_tilt"], alive),
+        "window_s": list(window),
+        "mean_forward_speed": metrics.masked_mean(log["forward_speed"][win], alive[win]),
+        "mean_yaw_rate": metrics.masked_mean(log["yaw_rate"][win], alive[win]),
+        "speed_rms_error": _mean(metrics.window_rms_error(
+            log["forward_speed"], speed, alive, dt, window)),
+        **run,
+    }  # fmt: skip
+
+
+def _load(directory: Path, payload_mass: float | None) -> tuple[Team, World]:
+    """The export's team and world, checked against each other."""
     team = Team(directory)
     try:
         world = World(directory, payload_mass)
@@ -264,21 +300,21 @@ def play(
     if world.sc.num_agents * observations.AGENT_SIZE + observations.PAYLOAD_SIZE != team.obs_size:
         raise PlayError(f"{WORLD_FILE} has {world.sc.num_agents} robots, whose observation is "
                         f"not the {team.obs_size} numbers the team reads")  # fmt: skip
-    cmd = world.trained_command
-    speed = float(np.mean(cmd["forward_speed"])) if speed is None else float(speed)
-    yaw_rate = float(np.mean(cmd["yaw_rate"])) if yaw_rate is None else float(yaw_rate)
-    notes = check_command(world, speed, yaw_rate)
-    command = np.array([speed, 0.0, yaw_rate])
+    return team, world
 
-    rng = np.random.default_rng(seed)
+
+def _episodes(team: Team, world: World, command: np.ndarray, rng: np.random.Generator,
+              episodes: int, joint_noise: float, progress: bool) -> tuple[dict, dict]:  # fmt: skip
+    """Every episode in lockstep: the per-step log (``alive``, the payload's
+    forward speed and yaw rate ``[T, E]``, each robot's tilt ``[T, E, A]``) and
+    the run's counts (events, steps played, seconds)."""
     starts = [world.reset(rng, joint_noise) for _ in range(episodes)]
     obs = np.stack([world.observe(d, v, command, fresh=True)[0] for d, v in starts])
     steps, n_agents = world.episode_length, world.sc.num_agents
     alive = np.ones(episodes, bool)
     # The joint targets on their way to the controller (the env's action_delay),
     # oldest first; the standing pose until the first action arrives.
-    standing = np.broadcast_to(world.standing, (world.action_delay, episodes, n_agents, 12))
-    queue = list(standing)
+    queue = list(np.broadcast_to(world.standing, (world.action_delay, episodes, n_agents, 12)))
     log = {k: np.zeros((steps, episodes)) for k in ("alive", "forward_speed", "yaw_rate")}
     log["agent_tilt"] = np.zeros((steps, episodes, n_agents))
     events = {k: 0 for k in ("fall", "payload_drop", "payload_tilt", "nan")}
@@ -292,59 +328,39 @@ def play(
             action = queue.pop(0)
         for e in np.flatnonzero(alive):
             played += 1
-            d, variant = starts[e]
-            if not world.step(d, variant, action[e]):
-                events["nan"] += 1
-                alive[e] = False
-                continue
-            obs[e], kin = world.observe(d, variant, command)
-            ended = world.events(kin)
-            for k, v in ended.items():
-                events[k] += int(v)
-            alive[e] = not any(ended.values())
-            log["forward_speed"][t, e] = spatial.to_local(
-                spatial.quat_to_mat(kin.payload_quat), kin.payload_vel)[0]  # fmt: skip
-            log["yaw_rate"][t, e] = kin.payload_angvel[2]
-            log["agent_tilt"][t, e] = kin.agent_tilt
+            alive[e], obs[e] = _step_one(world, starts[e], action[e], command, obs[e], events,
+                                         {k: v[t, e:e + 1] for k, v in log.items()})  # fmt: skip
         log["alive"][t] = alive
         if progress and ((t + 1) % 100 == 0 or t + 1 == steps):
             going = f"{int(alive.sum())}/{episodes} episodes going"
             print(f"  step {t + 1}/{steps}: {going}, {time.perf_counter() - t_start:.0f} s",
                   file=sys.stderr, flush=True)  # fmt: skip
-    wall = time.perf_counter() - t_start
-
-    dt = world.dt
-    t0, t1 = (int(round(s / dt)) for s in window)
-    win = slice(t0, min(t1, steps))
-    falls = int(episodes - alive.sum())
-    return {
-        "export_dir": str(directory),
-        "scenario": world.description["scenario"],
-        "layout": team.layout,
-        "backend": "mujoco (quadteam.play: onnxruntime, no JAX)",
-        "payload_mass": world.sc.payload_mass,
-        "command": {"forward_speed": speed, "yaw_rate": yaw_rate},
-        "trained": {"payload_mass": world.description["scene"]["payload_mass"],
-                    "forward_speed": cmd["forward_speed"], "yaw_rate": cmd["yaw_rate"]},
-        "outside_training": notes,
-        "seed": seed,
-        "joint_noise": joint_noise,
-        "action_delay": world.action_delay,
-        "episodes": episodes,
-        "falls": falls,
-        "fall_rate_95ci": list(metrics.fall_rate_interval(falls, episodes)),
-        "fall_times_s": [round(x, 3) for x in metrics.fall_times(log["alive"], dt)],
-        "fall_agents": metrics.fall_agents(log["agent_tilt"], log["alive"]),
-        "window_s": list(window),
-        "mean_forward_speed": metrics.masked_mean(log["forward_speed"][win], log["alive"][win]),
-        "mean_yaw_rate": metrics.masked_mean(log["yaw_rate"][win], log["alive"][win]),
-        "speed_rms_error": _mean(metrics.window_rms_error(
-            log["forward_speed"], speed, log["alive"], dt, window)),  # fmt: skip
+    run = {
         "events": events,
-        "control_steps": played,  # episode steps played, over all episodes
-        "wall_s": round(wall, 2),
+        "control_steps": played,  # episode steps, over all episodes
+        "wall_s": round(time.perf_counter() - t_start, 2),
         "policy_s": round(t_policy, 2),
-    }  # fmt: skip
+    }
+    return log, run
+
+
+def _step_one(world: World, start, target: np.ndarray, command: np.ndarray, obs: np.ndarray,
+              events: dict, row: dict) -> tuple[bool, np.ndarray]:  # fmt: skip
+    """One episode's control step: whether it goes on, and its next observation;
+    counts its ending events and writes its readings into ``row`` (views of the log)."""
+    d, variant = start
+    if not world.step(d, variant, target):
+        events["nan"] += 1
+        return False, obs
+    obs, kin = world.observe(d, variant, command)
+    ended = world.events(kin)
+    for k, v in ended.items():
+        events[k] += int(v)
+    rot = spatial.quat_to_mat(kin.payload_quat)
+    row["forward_speed"][0] = spatial.to_local(rot, kin.payload_vel)[0]
+    row["yaw_rate"][0] = kin.payload_angvel[2]
+    row["agent_tilt"][0] = kin.agent_tilt
+    return not any(ended.values()), obs
 
 
 def _mean(x) -> float | None:

@@ -9,6 +9,11 @@ truncation, so brax needs no episode or auto-reset wrapper:
 
 from __future__ import annotations
 
+# MJX first, through quadteam's quiet import: brax imports it too, and would
+# print its two "Failed to import warp" lines.
+import quadteam.mjx_import  # noqa: F401
+
+# isort: split
 import contextlib
 import time
 from typing import Any

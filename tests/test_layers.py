@@ -33,3 +33,14 @@ def test_evaluation_loads_no_training_loop_and_no_orbax():
     loaded = _loaded_after("quadteam.evaluate")
     assert "jax" in loaded  # it rolls the policy out under JAX
     assert not {"orbax", "quadteam.ppo.runner", "quadteam.ppo.checkpoint"} & set(loaded), loaded
+
+
+@pytest.mark.parametrize("module", ["quadteam.env", "quadteam.brax_compat"])
+def test_mjx_is_imported_without_its_warp_lines(module):
+    """mujoco.mjx prints "Failed to import warp" twice without warp-lang; quadteam's
+    modules import it through quadteam.mjx_import, which keeps those two quiet
+    (brax imports mjx too, so brax_compat imports it first)."""
+    r = subprocess.run([sys.executable, "-c", f"import {module}"], capture_output=True,
+                       text=True, cwd=ROOT)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "Failed to import" not in r.stdout + r.stderr

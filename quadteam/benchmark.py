@@ -285,12 +285,13 @@ def measure_deploy(path: Path, steps: int = 2000) -> dict:
     try:
         rate = play.inference_rate(path, steps=steps, threads=1)
         s = play.play(path, episodes=1, progress=False)
-    except play.PlayError as e:
+    except (play.PlayError, OSError) as e:
         raise SystemExit(f"error: --deploy: {e}") from None
     return {
         "export_dir": s["export_dir"], "layout": s["layout"],
         "network_steps_per_s": rate["control_steps_per_s"], "network_threads": 1,
-        "play_steps_per_s": s["control_steps"] / s["wall_s"], "play_wall_s": s["wall_s"],
+        "play_steps_per_s": s["control_steps"] / max(s["wall_s"], 1e-3),
+        "play_wall_s": s["wall_s"],
     }  # fmt: skip
 
 

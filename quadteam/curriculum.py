@@ -98,4 +98,4 @@ def adaptive_level(
     up = distance >= promote_fraction * commanded_distance
     down = distance < demote_fraction * commanded_distance
     step = jp.where(up, 1, jp.where(down, -1, 0))
-    return jp.clip(level + step, 0, num_levels - 1).astype(level.dtype)
+    return jp.clip(level + step, 0, num_levels - 1).astype(jp.asarray(level).dtype)

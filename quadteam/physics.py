@@ -254,9 +254,13 @@ class MujocoPhysics:
         d.ctrl[:] = ctrl[i]
         d.qacc_warmstart[:] = warm[i]
         d.time = time_[i]
-        before = sum(d.warning[w].number for w in _UNSTABLE)
+        # Counted afresh for every step: the scratch data is reused, and MuJoCo's
+        # reset after an instability sets a warning's count to 1 (not +1), so a
+        # second instability on the same scratch would not raise the count.
+        for w in _UNSTABLE:
+            d.warning[w].number = 0
         mujoco.mj_step(m, d, self.n_substeps)
-        unstable = sum(d.warning[w].number for w in _UNSTABLE) > before
+        unstable = any(d.warning[w].number > 0 for w in _UNSTABLE)
         out["qpos"][i] = np.nan if unstable else d.qpos
         out["qvel"][i] = d.qvel
         out["act"][i] = d.act

@@ -30,6 +30,7 @@ import json
 import sys
 import time
 import types
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -80,17 +81,22 @@ class Team:
     ``[E, A, 12]`` out (the normalizer and the action scaling are in the files)."""
 
     def __init__(self, directory: Path, threads: int = 1):
-        import onnxruntime as ort
+        try:
+            import onnxruntime as ort
+        except ImportError:
+            raise PlayError("onnxruntime is not installed (pip install onnxruntime; the "
+                            "project pins it in requirements.lock)") from None  # fmt: skip
 
         directory = Path(directory)
         self.description = _read_json(directory / TEAM_FILE, "the team's description")
         try:
             self.layout = self.description["layout"]
-            files = self.description["files"]
+            files = [str(f) for f in self.description["files"]]
             self.obs_size = int(self.description["observation"]["size"])
-        except (KeyError, TypeError) as e:
+        except (KeyError, TypeError, ValueError) as e:
             raise PlayError(
-                f"{directory / TEAM_FILE} lacks {e} (not written by train.export)"
+                f"{directory / TEAM_FILE} is not train.export's: its layout, files "
+                f"or observation size is missing or unreadable ({e!r})"
             ) from None
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads
@@ -143,6 +149,21 @@ def _scene_config(fields: dict, payload_mass: float | None) -> scene.SceneConfig
         raise PlayError(f"{WORLD_FILE}'s scene does not match this quadteam ({e})") from None
 
 
+def _read_heights(path: Path, grid: tuple[int, int]) -> np.ndarray:
+    """The exported terrains ``[variants, nrow, ncol]`` (m), or one line naming the file."""
+    if not path.is_file():
+        raise PlayError(f"{path} is missing ({WORLD_FILE} names it)")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            heights = np.asarray(z["heights"], np.float32)
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+        raise PlayError(f"{path} is not readable terrain ({type(e).__name__}: {e})") from None
+    if heights.ndim != 3 or heights.shape[1:] != tuple(grid) or not np.all(np.isfinite(heights)):
+        raise PlayError(f"{path} holds heights of shape {heights.shape}; the scene's grid is "
+                        f"[variants, {grid[0]}, {grid[1]}], finite")  # fmt: skip
+    return heights
+
+
 class World:
     """The run's world in MuJoCo C, and the same readings, targets,
     observation and terminations the environment computes from it."""
@@ -151,29 +172,27 @@ class World:
         directory = Path(directory)
         self.description = w = _read_json(directory / WORLD_FILE, "the run's world")
         try:
-            self.sc = sc = _scene_config(w["scene"], payload_mass)
+            scene_fields = dict(w["scene"])
             self.targets_cfg = types.SimpleNamespace(**w["targets"])
             self.termination = types.SimpleNamespace(**w["termination"])
-            self.trained_command = w["command"]
-            self.limits = w["command_limits"]
+            self.trained_command = {k: [float(x) for x in w["command"][k]]
+                                    for k in ("forward_speed", "yaw_rate")}  # fmt: skip
+            self.limits = {k: float(v) for k, v in w["command_limits"].items()}
             self.episode_length = int(w["episode_length"])
             self.action_scale = float(w["action_scale"])
             self.action_delay = int(w.get("action_delay", 0))  # exports before it had none
             rough = w["terrain"]
-        except KeyError as e:
-            raise PlayError(
-                f"{directory / WORLD_FILE} lacks {e} (not written by train.export)"
-            ) from None
+            terrain_file = None if rough is None else str(rough["file"])
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise PlayError(f"{directory / WORLD_FILE} is not train.export's: a field is "
+                            f"missing or unreadable ({e!r})") from None  # fmt: skip
+        self.sc = sc = _scene_config(scene_fields, payload_mass)  # its own checks name a field
         self.flat = rough is None
         self.model, self.index = scene.build_model(sc, flat=self.flat)
         if self.flat:
             self.heights = np.zeros((1, *sc.grid_shape), np.float32)
         else:
-            path = directory / rough["file"]
-            if not path.is_file():
-                raise PlayError(f"{path} is missing ({WORLD_FILE} names it)")
-            with np.load(path) as z:
-                self.heights = np.asarray(z["heights"], np.float32)  # [variants, nrow, ncol]
+            self.heights = _read_heights(directory / terrain_file, sc.grid_shape)
         self.origin = (sc.terrain_center[0] - 0.5 * sc.terrain_size[0],
                        sc.terrain_center[1] - 0.5 * sc.terrain_size[1])  # fmt: skip
         self.qpos0 = scene.standing_qpos(self.model, self.index, sc)
@@ -374,7 +393,7 @@ def inference_rate(path: Path, steps: int = 2000, threads: int = 1) -> dict[str,
     observation per robot (batch 1), on ``threads`` cores."""
     directory = export_dir(path)
     team = Team(directory, threads=threads)
-    robots = len(team.description["observation"]["blocks"]) // len(observations.AGENT_LAYOUT)
+    robots = (team.obs_size - observations.PAYLOAD_SIZE) // observations.AGENT_SIZE
     obs = np.random.default_rng(0).normal(size=(1, robots, team.obs_size)).astype(np.float32)
     for _ in range(50):  # warm-up
         team.act(obs)

@@ -7,9 +7,12 @@ grid into a scratch folder (``runs/remake/`` by default, never the
 committed run), compares every fresh summary with the committed number of
 the same evaluation (same tag: scenario, mass, command, backend, starts,
 seed) and redraws the figures RESULTS.md shows from the fresh trajectories.
+The committed runs change only when every number of a run came out as
+committed (its figures are replaced: :func:`publish`) or when the fresh
+numbers are accepted (:func:`accept`: summaries, tables and figures).
 
-A number has moved when the fresh fall count lies outside the committed
-count's exact 95 % interval, or the mean payload speed (or yaw rate, on a
+A number has moved when either fall count lies outside the other's exact
+95 % interval, or the mean payload speed (or yaw rate, on a
 turning command) over seconds 2-4 differs by more than
 :data:`SPEED_TOLERANCE` (:data:`YAW_TOLERANCE`).  The evaluation is
 deterministic for a given code, seed and machine; the tolerances absorb
@@ -27,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from quadteam import metrics
+from quadteam.fileio import atomic_write_text
 
 REPO = Path(__file__).resolve().parent.parent
 HEADLINES = REPO / "results" / "headlines.toml"
@@ -110,16 +114,23 @@ def committed(run_dir: Path, tag: str) -> dict[str, Any] | None:
 
 
 def compare(fresh: dict[str, Any], old: dict[str, Any] | None) -> tuple[str, list[str]]:
-    """``("same" | "moved" | "new", reasons)``: a fresh sweep row against the committed one."""
+    """``("same" | "moved" | "new", reasons)``: a fresh sweep row against the committed one.
+
+    The fall counts must each lie in the other's exact 95 % interval (so the
+    test is the same whichever is the committed one); the mean speed (and
+    the yaw rate on a turning command) within the tolerance.
+    """
     if old is None:
         return "new", ["nothing committed to compare with"]
     reasons = []
-    lo, hi = metrics.fall_rate_interval(int(old["falls"]), int(old["episodes"]))
-    rate = fresh["falls"] / fresh["episodes"]
-    if not lo - 1e-12 <= rate <= hi + 1e-12:
-        was = f"{old['falls']}/{old['episodes']}"
-        reasons.append(f"falls {fresh['falls']}/{fresh['episodes']} outside the committed "
-                       f"{was}'s interval {lo:.1%}-{hi:.1%}")  # fmt: skip
+    counts = ((fresh["falls"], fresh["episodes"]), (int(old["falls"]), int(old["episodes"])))
+    for (n, total), (m, other) in (counts, counts[::-1]):
+        lo, hi = metrics.fall_rate_interval(m, other)
+        if not lo - 1e-12 <= n / total <= hi + 1e-12:
+            reasons.append(f"falls {fresh['falls']}/{fresh['episodes']} against the committed "
+                           f"{old['falls']}/{old['episodes']}: {n}/{total} lies outside "
+                           f"{m}/{other}'s interval {lo:.1%}-{hi:.1%}")  # fmt: skip
+            break
     checks = [("mean_forward_speed", SPEED_TOLERANCE, "m/s")]
     if fresh["yaw_rate"] != 0:
         checks.append(("mean_yaw_rate", YAW_TOLERANCE, "rad/s"))
@@ -135,31 +146,54 @@ def _num(x) -> str:
     return "none" if x is None else f"{x:.3f}"
 
 
+def _run_dir(run: str) -> Path:
+    return REPO / run if not Path(run).is_absolute() else Path(run)
+
+
 def remake(
     headlines: list[Headline], out: Path, figures: bool = True, progress=print
 ) -> list[dict[str, Any]]:  # fmt: skip
-    """Evaluates every headline's grid into ``out/<run>/``, compares, redraws; returns
-    one record per evaluation (row, run, cell, fresh and committed numbers, verdict)."""
+    """Evaluates every headline's grid into ``out/<run>/`` and compares; returns one
+    record per evaluation (row, run, cell, fresh and committed numbers, verdict).
+
+    Nothing committed is written here: the figures are drawn into ``out``
+    too (:func:`publish` and :func:`accept` copy what may be kept).
+    """
     from quadteam import results
     from quadteam.sweep import SweepConfig, sweep
 
+    out = Path(out)
+    if out.resolve().is_relative_to((REPO / "results").resolve()):
+        raise ValueError(f"--out {out} lies inside results/: the fresh evaluations go beside "
+                         "the committed ones, not over them (default runs/remake)")  # fmt: skip
+    names = [_run_dir(r).name for h in headlines for r in h.runs]
+    if len(set(names)) != len(set(r for h in headlines for r in h.runs)):
+        raise ValueError("two runs of the list share a folder name; their evaluations would "
+                         "meet in one scratch folder")  # fmt: skip
     records = []
     for h in headlines:
+        name = h.grid.get("name", "sweep")
         for run in h.runs:
-            run_dir = REPO / run if not Path(run).is_absolute() else Path(run)
+            run_dir = _run_dir(run)
             if not (run_dir / "policy.npz").is_file():
                 raise ValueError(f"row {h.row}: {run} holds no policy.npz")
-            scratch = Path(out) / run_dir.name
+            scratch = out / run_dir.name
             progress(f"row {h.row}: {h.what} -- {run}")
             t0 = time.perf_counter()
             rows = sweep(run_dir, SweepConfig(**h.grid), progress=lambda m: progress(f"  {m}"),
                          out=scratch)  # fmt: skip
+            drawn = []
+            if figures and h.figure:
+                drawn.append(str(results.plot_sweep(scratch, name)))
+            if figures and h.curves and run == h.runs[0]:
+                drawn.append(str(_draw_curves(run_dir, scratch)))
             for r in rows:
                 tag = r["trajectory"].removesuffix(".npz")
                 old = committed(run_dir, tag)
                 verdict, reasons = compare(r, old)
                 records.append({
-                    "row": h.row, "run": run, "tag": tag, "verdict": verdict, "reasons": reasons,
+                    "row": h.row, "run": run, "tag": tag, "table": name, "figures": drawn,
+                    "verdict": verdict, "reasons": reasons,
                     "falls": r["falls"], "episodes": r["episodes"],
                     "mean_forward_speed": r["mean_forward_speed"],
                     "mean_yaw_rate": r["mean_yaw_rate"],
@@ -167,38 +201,58 @@ def remake(
                 })  # fmt: skip
                 if verdict != "same":
                     progress(f"  {verdict}: {tag}: {'; '.join(reasons)}")
-            if figures and h.figure:
-                name = h.grid.get("name", "sweep")
-                drawn = results.plot_sweep(scratch, name)
-                shutil.copyfile(drawn, run_dir / "sweep" / f"{name}.png")
-                progress(f"  redrew {run}/sweep/{name}.png")
-            if figures and h.curves and run == h.runs[0]:
-                _draw_curves(run_dir)
-                progress(f"  redrew {run}/learning_curves.png")
     return records
 
 
-def accept(records: list[dict[str, Any]], out: Path) -> list[Path]:
-    """Makes the fresh numbers the committed ones: each record's summary
-    (``eval/<tag>.json``) and every sweep table made under ``out`` are copied
-    into the committed run (no trajectory: they are never kept)."""
+def _committed_path(run: str, scratch: Path, drawn: Path) -> Path:
+    return _run_dir(run) / Path(drawn).relative_to(scratch)
+
+
+def publish(records: list[dict[str, Any]], out: Path) -> list[Path]:
+    """Copies the redrawn figures into the committed runs, for the runs whose
+    every number came out as committed (their figures show the same numbers)."""
     copied = []
     for run in dict.fromkeys(r["run"] for r in records):
-        run_dir = REPO / run if not Path(run).is_absolute() else Path(run)
-        scratch = Path(out) / run_dir.name
-        tags = [r["tag"] for r in records if r["run"] == run]
-        files = [scratch / "eval" / f"{tag}.json" for tag in tags]
-        files += sorted(scratch.glob("sweep/*.json")) + sorted(scratch.glob("sweep/*.csv"))
-        for f in files:
-            dest = run_dir / f.relative_to(scratch)
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(f, dest)
+        mine = [r for r in records if r["run"] == run]
+        if any(r["verdict"] != "same" for r in mine):
+            continue
+        scratch = Path(out) / _run_dir(run).name
+        for drawn in dict.fromkeys(f for r in mine for f in r["figures"]):
+            dest = _committed_path(run, scratch, Path(drawn))
+            shutil.copyfile(drawn, dest)
             copied.append(dest)
     return copied
 
 
-def _draw_curves(run_dir: Path) -> Path:
-    """``run_dir/learning_curves.png`` from its metrics (980 x 560 px, as committed)."""
+def accept(records: list[dict[str, Any]], out: Path) -> list[Path]:
+    """Makes the fresh numbers the committed ones: each record's summary
+    (``eval/<tag>.json``, its paths made the repository's), the tables and
+    the figures these headlines made are copied into the committed runs (no
+    trajectory: they are never kept)."""
+    copied = []
+    for run in dict.fromkeys(r["run"] for r in records):
+        mine = [r for r in records if r["run"] == run]
+        run_dir, scratch = _run_dir(run), Path(out) / _run_dir(run).name
+        for r in mine:
+            summary = json.loads((scratch / "eval" / f"{r['tag']}.json").read_text())
+            summary.update(run_dir=run, out_dir=f"{run}/eval")  # no machine's paths
+            dest = run_dir / "eval" / f"{r['tag']}.json"
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(dest, json.dumps(summary, indent=2) + "\n")
+            copied.append(dest)
+        names = dict.fromkeys(r["table"] for r in mine)
+        tables = [scratch / "sweep" / f"{n}{ext}" for n in names for ext in (".json", ".csv")]
+        figures = [Path(f) for f in dict.fromkeys(f for r in mine for f in r["figures"])]
+        for src in tables + figures:
+            dest = _committed_path(run, scratch, src)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src, dest)
+            copied.append(dest)
+    return copied
+
+
+def _draw_curves(run_dir: Path, out: Path) -> Path:
+    """``out/learning_curves.png`` from ``run_dir``'s metrics (980 x 560 px, as committed)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -208,7 +262,8 @@ def _draw_curves(run_dir: Path) -> Path:
     from quadteam.fileio import atomic_path
 
     fig = results.plot_learning_curves(results.load_metrics(run_dir))
-    out = run_dir / "learning_curves.png"
+    out = Path(out) / "learning_curves.png"
+    out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(out) as tmp:
         fig.savefig(tmp, dpi=70, format="png")
     plt.close(fig)

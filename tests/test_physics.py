@@ -143,6 +143,11 @@ def test_mujoco_c_instability_is_a_nan_event(rough_c):
     state = rough_c.step(batch.replace(data=batch.data.replace(qvel=qvel)), jp.zeros((3, 4, 12)))
     np.testing.assert_array_equal(state.metrics["event/nan"], [0.0, 0.0, 1.0])
     assert bool(jp.all(jp.isfinite(state.obs))) and bool(jp.all(jp.isfinite(state.data.qpos)))
+    # A second instability on the same thread's scratch data is seen too
+    # (MuJoCo's reset leaves the warning's count at 1, not one more).
+    qvel = state.data.qvel.at[2, :].set(1e12)
+    again = rough_c.step(state.replace(data=state.data.replace(qvel=qvel)), jp.zeros((3, 4, 12)))
+    np.testing.assert_array_equal(again.metrics["event/nan"], [0.0, 0.0, 1.0])
 
 
 def test_mujoco_c_uses_every_core_and_counts_its_time(rough_c):

@@ -76,9 +76,25 @@ def test_play_refuses_bad_input_in_one_line(exported, tmp_path):
     (broken / "robot_1.onnx").write_bytes(b"not a model" * 10)
     with pytest.raises(play.PlayError, match=r"robot_1.onnx is not a readable ONNX model"):
         play.Team(broken)
+    world = json.loads((exported / "world.json").read_text())
+    (broken / "world.json").write_text(json.dumps({**world, "targets": 5}))
+    with pytest.raises(play.PlayError, match=r"world.json is not train.export's"):
+        play.World(broken)
+    (broken / "world.json").write_text(json.dumps({**world, "terrain": {"file": "terrain.npz"}}))
+    (broken / "terrain.npz").write_bytes(b"PK not a zip")
+    with pytest.raises(play.PlayError, match=r"terrain.npz is not readable terrain"):
+        play.World(broken)
+    np.savez(broken / "terrain.npz", heights=np.zeros((2, 3, 3)))
+    with pytest.raises(play.PlayError, match=r"terrain.npz holds heights of shape \(2, 3, 3\)"):
+        play.World(broken)
     (broken / "world.json").unlink()
     with pytest.raises(play.PlayError, match=r"world.json is missing"):
         play.World(broken)
+    team_json = json.loads((exported / "team.json").read_text())
+    team_json["observation"]["size"] = "many"
+    (broken / "team.json").write_text(json.dumps(team_json))
+    with pytest.raises(play.PlayError, match=r"team.json is not train.export's"):
+        play.Team(broken)
     team = play.Team(exported)
     with pytest.raises(play.PlayError, match=r"the exported team reads \[episodes, robots, 196\]"):
         team.act(np.zeros((1, 4, 150), np.float32))

@@ -51,37 +51,54 @@ def test_a_moved_number_fails_loudly_and_accept_makes_it_the_committed_one(tmp_p
     )
     out = tmp_path / "out"
     args = ["--headlines", str(headlines), "--out", str(out)]
-    (record,) = results_cli.main(args)  # nothing committed yet: "new", no failure
+    # Nothing committed yet: nothing checked, so it fails, and writes nothing into the run.
+    with pytest.raises(SystemExit, match="1 have no committed number to compare with"):
+        results_cli.main(args)
+    assert sorted(p.name for p in run.rglob("*")) == sorted(
+        ["config.json", "policy.npz", "metrics.jsonl.gz", "sweep"]
+    )
+    (record,) = results_cli.main([*args, "--accept"])  # the fresh numbers become the committed
     assert record["verdict"] == "new" and record["falls"] == 0
-    assert (run / "sweep" / "t.png").is_file() and (run / "learning_curves.png").is_file()
+    summary = json.loads((run / "eval" / f"{record['tag']}.json").read_text())
+    assert summary["run_dir"] == str(run) and summary["out_dir"] == f"{run}/eval"
+    for f in ("sweep/t.json", "sweep/t.csv", "sweep/t.png", "learning_curves.png"):
+        assert (run / f).is_file(), f
     assert (out / "remake.md").read_text().count("| 0 | run |") == 1
 
-    # A committed summary that says both starts fell: the fresh 0 / 2 lies
-    # outside its interval (16-100 %), and the speed moved.
-    fresh = json.loads((out / "run" / "eval" / f"{record['tag']}.json").read_text())
-    (run / "eval").mkdir()
-    committed = {**fresh, "falls": 2, "mean_forward_speed": fresh["mean_forward_speed"] - 0.1}
+    # A committed summary that says both starts fell, at another speed: the
+    # fresh 0 / 2 lies outside its interval (16-100 %), and the speed moved.
+    committed = {**summary, "falls": 2, "mean_forward_speed": summary["mean_forward_speed"] - 0.1}
     (run / "eval" / f"{record['tag']}.json").write_text(json.dumps(committed))
+    (run / "sweep" / "t.png").write_bytes(b"old figure")
     with pytest.raises(SystemExit) as e:
-        results_cli.main([*args, "--no-figures"])
+        results_cli.main(args)
     assert "1 numbers moved beyond their intervals" in str(e.value)
-    assert "falls 0/2 outside the committed 2/2's interval" in str(e.value)
+    assert "falls 0/2 against the committed 2/2" in str(e.value)
     assert "mean_forward_speed" in str(e.value)
+    assert (run / "sweep" / "t.png").read_bytes() == b"old figure"  # left alone
 
-    (record,) = results_cli.main([*args, "--no-figures", "--accept"])
-    assert record["verdict"] == "moved"  # accepted, not failed
-    assert json.loads((run / "eval" / f"{record['tag']}.json").read_text())["falls"] == 0
-    assert json.loads((run / "sweep" / "t.json").read_text())[0]["falls"] == 0
-    assert remake.committed(run, record["tag"])["falls"] == 0
+    # As committed again: it passes, and the figures are redrawn in the run.
+    (run / "eval" / f"{record['tag']}.json").write_text(json.dumps(summary))
+    (record,) = results_cli.main(args)
+    assert record["verdict"] == "same"
+    assert (run / "sweep" / "t.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_make_results_writes_its_evaluations_beside_the_committed_ones(tmp_path):
+    with pytest.raises(SystemExit, match="lies inside results/"):
+        results_cli.main(["--rows", "2", "--out", str(ROOT / "results" / "scratch")])
 
 
 def test_what_counts_as_moved():
     old = {"falls": 1, "episodes": 64, "mean_forward_speed": 0.50, "mean_yaw_rate": -0.19}
     fresh = {**old, "yaw_rate": -0.2}
     assert remake.compare(fresh, old) == ("same", [])
-    assert remake.compare({**fresh, "falls": 4}, old)[0] == "same"  # 1/64's interval reaches 8.4 %
+    # Each count within the other's interval: 3 / 64 (0.98-13.1 %) and 1 / 64 (0.04-8.4 %).
+    assert remake.compare({**fresh, "falls": 3}, old)[0] == "same"
+    verdict, why = remake.compare({**fresh, "falls": 4}, old)  # 4's interval starts at 1.7 %
+    assert verdict == "moved" and "1/64 lies outside 4/64's interval" in why[0]
     verdict, why = remake.compare({**fresh, "falls": 7}, old)
-    assert verdict == "moved" and "falls 7/64 outside the committed 1/64's interval" in why[0]
+    assert verdict == "moved" and "7/64 lies outside 1/64's interval" in why[0]
     assert remake.compare({**fresh, "mean_forward_speed": 0.519}, old)[0] == "same"
     assert remake.compare({**fresh, "mean_forward_speed": 0.53}, old)[0] == "moved"
     assert remake.compare({**fresh, "mean_yaw_rate": -0.15}, old)[0] == "moved"

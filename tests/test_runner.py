@@ -227,6 +227,10 @@ def test_bad_command_line_values_are_named(tmp_path):
         train_cli.main(["--num_envs", "0", "--no-progress"])
     with pytest.raises(SystemExit, match="payload_mass"):
         train_cli.main(["--env", "payload_mass=-3", "--no-progress"])
+    with pytest.raises(SystemExit, match="payload_mass"):
+        train_cli.main(["--payload-mass", "-3", "--no-progress"])
+    with pytest.raises(SystemExit, match="name the same quantity"):
+        train_cli.main(["--payload-mass", "20", "--env", "payload_mass=10", "--no-progress"])
     with pytest.raises(SystemExit, match="no such config"):
         train_cli.main(["--config", "huge"])
 

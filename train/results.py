@@ -2,10 +2,12 @@
 
 ``python -m train.results [--rows 0 1] [--out runs/remake] [--no-figures]``
 re-evaluates every grid of ``results/headlines.toml`` (:mod:`quadteam.remake`)
-into ``--out``, prints each fresh number beside the committed one, redraws
-RESULTS.md's figures from the fresh trajectories, writes ``OUT/remake.md``
-and ``OUT/remake.json``, and exits with an error naming every number that
-moved beyond its interval.
+into ``--out``, prints each fresh number beside the committed one, writes
+``OUT/remake.md`` and ``OUT/remake.json``, and either redraws RESULTS.md's
+figures in the committed runs (every number as committed) or exits with an
+error naming every number that moved beyond its interval or has nothing
+committed to compare with, leaving the committed files alone.  ``--accept``
+makes the fresh numbers, tables and figures the committed ones.
 """
 
 from __future__ import annotations
@@ -49,8 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--accept",
         action="store_true",
-        help="make the fresh numbers the committed ones: copy every fresh summary "
-        "and sweep table into its run and rewrite results/MANIFEST.json",
+        help="make the fresh numbers the committed ones: copy every fresh summary, "
+        "table and figure into its run and rewrite results/MANIFEST.json",
     )
     return p  # fmt: skip
 
@@ -84,21 +86,32 @@ def main(argv: list[str] | None = None) -> list[dict]:
     print(f"{len(records)} evaluations in {minutes:.1f} min: {counts['same']} as committed, "
           f"{counts['moved']} moved, {counts['new']} with nothing committed; "
           f"wrote {args.out}/remake.md and remake.json")  # fmt: skip
-    moved = [r for r in records if r["verdict"] == "moved"]
-    if args.accept:
-        from quadteam import manifest
+    from quadteam import manifest
 
-        copied = remake.accept(records, args.out)
+    def record_manifest(copied):
         if any(c.resolve().is_relative_to(manifest.ROOT) for c in copied):
             manifest.main()  # results/ changed: its manifest follows
-        print(f"accepted: {len(copied)} summaries and tables copied into the committed runs")
+
+    if args.accept:
+        copied = remake.accept(records, args.out)
+        record_manifest(copied)
+        print(f"accepted: {len(copied)} summaries, tables and figures copied into the "
+              "committed runs")  # fmt: skip
         return records
-    if moved:
-        lines = [
-            f"  row {r['row']} {r['run']} {r['tag']}: {'; '.join(r['reasons'])}" for r in moved
-        ]
-        raise SystemExit(f"error: {len(moved)} numbers moved beyond their intervals:\n"
-                         + "\n".join(lines))  # fmt: skip
+    moved = [r for r in records if r["verdict"] == "moved"]
+    new = [r for r in records if r["verdict"] == "new"]
+    if moved or new:
+        lines = [f"  row {r['row']} {r['run']} {r['tag']}: {'; '.join(r['reasons'])}"
+                 for r in moved + new]  # fmt: skip
+        raise SystemExit(
+            f"error: {len(moved)} numbers moved beyond their intervals and {len(new)} have no "
+            "committed number to compare with (--accept commits the fresh ones); the "
+            "committed figures are left alone:\n" + "\n".join(lines)
+        )
+    copied = remake.publish(records, args.out)
+    record_manifest(copied)
+    if copied:
+        print(f"redrew {len(copied)} committed figures: {', '.join(map(str, copied))}")
     return records
 
 

@@ -387,7 +387,10 @@ def main(argv: list[str] | None = None) -> dict:
                 raise SystemExit(f"error: --env {item!r}: expected NAME=VALUE")
             name, value = item.split("=", 1)
             env_overrides[name.strip()] = _parse_value(value.strip())
-        if args.payload_mass is not None:
+        if args.payload_mass is not None:  # over the config file's; beside --env, one of them
+            if any(item.split("=", 1)[0].strip() == "payload_mass" for item in args.env):
+                raise SystemExit("error: --payload-mass and --env payload_mass=... name the "
+                                 "same quantity: give one")  # fmt: skip
             env_overrides["payload_mass"] = args.payload_mass
         fields = dict(file_cfg.get("train", {}))
         if "policy" in fields and "layout" not in fields:

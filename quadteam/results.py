@@ -179,6 +179,8 @@ def plot_sweep(run_dir: Path, name: str = "sweep", out: Path | None = None) -> P
                 for k in ("forward_speed", "yaw_rate")
             }
         label = f"{r['payload_mass']:g} kg, {r['forward_speed']:g} m/s"
+        if turning:
+            label += f", {r['yaw_rate']:g} rad/s"
         for ax, key in zip(axes, ("forward_speed", "yaw_rate"), strict=False):
             (line,) = ax.plot(t, series[key], label=label)
             cmd = r["forward_speed"] if key == "forward_speed" else r["yaw_rate"]

@@ -33,6 +33,7 @@ BACKS = {
     "curve-finetuned-long": "row 3: curve (Fig. 5)",
     "fig8-polished": "row 4: decentralized against centralized (Fig. 8)",
     "terrain-finetuned-long-resumed": "row 5: rough terrain (Fig. 6); also the world test",
+    "joystick-S0": "row 6: one policy for a joystick of speeds and turns (beyond the paper)",
     "seeds-straight.png": "lab log 2b: learning curves of the three straight seeds",
     "headlines.toml": "make results: the evaluations it makes again and checks",
 }

@@ -11,8 +11,8 @@ The committed runs change only when every number of a run came out as
 committed (its figures are replaced: :func:`publish`) or when the fresh
 numbers are accepted (:func:`accept`: summaries, tables and figures).
 
-A number has moved when either fall count lies outside the other's exact
-95 % interval, or the mean payload speed (or yaw rate, on a
+A number has moved when the fresh fall count lies outside the committed
+count's exact 95 % interval, or the mean payload speed (or yaw rate, on a
 turning command) over seconds 2-4 differs by more than
 :data:`SPEED_TOLERANCE` (:data:`YAW_TOLERANCE`).  The evaluation is
 deterministic for a given code, seed and machine; the tolerances absorb
@@ -116,21 +116,19 @@ def committed(run_dir: Path, tag: str) -> dict[str, Any] | None:
 def compare(fresh: dict[str, Any], old: dict[str, Any] | None) -> tuple[str, list[str]]:
     """``("same" | "moved" | "new", reasons)``: a fresh sweep row against the committed one.
 
-    The fall counts must each lie in the other's exact 95 % interval (so the
-    test is the same whichever is the committed one); the mean speed (and
-    the yaw rate on a turning command) within the tolerance.
+    The fresh fall count must lie in the committed count's exact 95 %
+    interval (a committed 0 / 64 allows up to 3 / 64, a committed 1 / 64 0 to
+    5); the mean speed (and the yaw rate on a turning command) within the
+    tolerance.
     """
     if old is None:
         return "new", ["nothing committed to compare with"]
     reasons = []
-    counts = ((fresh["falls"], fresh["episodes"]), (int(old["falls"]), int(old["episodes"])))
-    for (n, total), (m, other) in (counts, counts[::-1]):
-        lo, hi = metrics.fall_rate_interval(m, other)
-        if not lo - 1e-12 <= n / total <= hi + 1e-12:
-            reasons.append(f"falls {fresh['falls']}/{fresh['episodes']} against the committed "
-                           f"{old['falls']}/{old['episodes']}: {n}/{total} lies outside "
-                           f"{m}/{other}'s interval {lo:.1%}-{hi:.1%}")  # fmt: skip
-            break
+    lo, hi = metrics.fall_rate_interval(int(old["falls"]), int(old["episodes"]))
+    if not lo - 1e-12 <= fresh["falls"] / fresh["episodes"] <= hi + 1e-12:
+        was = f"{old['falls']}/{old['episodes']}"
+        reasons.append(f"falls {fresh['falls']}/{fresh['episodes']} outside the committed "
+                       f"{was}'s interval {lo:.1%}-{hi:.1%}")  # fmt: skip
     checks = [("mean_forward_speed", SPEED_TOLERANCE, "m/s")]
     if fresh["yaw_rate"] != 0:
         checks.append(("mean_yaw_rate", YAW_TOLERANCE, "rad/s"))

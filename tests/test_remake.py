@@ -73,7 +73,7 @@ def test_a_moved_number_fails_loudly_and_accept_makes_it_the_committed_one(tmp_p
     with pytest.raises(SystemExit) as e:
         results_cli.main(args)
     assert "1 numbers moved beyond their intervals" in str(e.value)
-    assert "falls 0/2 against the committed 2/2" in str(e.value)
+    assert "falls 0/2 outside the committed 2/2's interval" in str(e.value)
     assert "mean_forward_speed" in str(e.value)
     assert (run / "sweep" / "t.png").read_bytes() == b"old figure"  # left alone
 
@@ -93,12 +93,11 @@ def test_what_counts_as_moved():
     old = {"falls": 1, "episodes": 64, "mean_forward_speed": 0.50, "mean_yaw_rate": -0.19}
     fresh = {**old, "yaw_rate": -0.2}
     assert remake.compare(fresh, old) == ("same", [])
-    # Each count within the other's interval: 3 / 64 (0.98-13.1 %) and 1 / 64 (0.04-8.4 %).
-    assert remake.compare({**fresh, "falls": 3}, old)[0] == "same"
-    verdict, why = remake.compare({**fresh, "falls": 4}, old)  # 4's interval starts at 1.7 %
-    assert verdict == "moved" and "1/64 lies outside 4/64's interval" in why[0]
-    verdict, why = remake.compare({**fresh, "falls": 7}, old)
-    assert verdict == "moved" and "7/64 lies outside 1/64's interval" in why[0]
+    # Within the committed 1 / 64's interval (0.04-8.4 %): 0 to 5 of 64.
+    assert remake.compare({**fresh, "falls": 0}, old)[0] == "same"
+    assert remake.compare({**fresh, "falls": 5}, old)[0] == "same"
+    verdict, why = remake.compare({**fresh, "falls": 6}, old)
+    assert verdict == "moved" and "falls 6/64 outside the committed 1/64's interval" in why[0]
     assert remake.compare({**fresh, "mean_forward_speed": 0.519}, old)[0] == "same"
     assert remake.compare({**fresh, "mean_forward_speed": 0.53}, old)[0] == "moved"
     assert remake.compare({**fresh, "mean_yaw_rate": -0.15}, old)[0] == "moved"

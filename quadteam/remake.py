@@ -11,8 +11,9 @@ The committed runs change only when every number of a run came out as
 committed (its figures are replaced: :func:`publish`) or when the fresh
 numbers are accepted (:func:`accept`: summaries, tables and figures).
 
-A number has moved when the fresh fall count lies outside the committed
-count's exact 95 % interval, or the mean payload speed (or yaw rate, on a
+A number has moved when the fresh and committed fall counts differ beyond
+what the draw of the starts explains (Fisher's exact test at the 5 % level),
+or the mean payload speed (or yaw rate, on a
 turning command) over seconds 2-4 differs by more than
 :data:`SPEED_TOLERANCE` (:data:`YAW_TOLERANCE`).  The evaluation is
 deterministic for a given code, seed and machine; the tolerances absorb
@@ -29,7 +30,6 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from quadteam import metrics
 from quadteam.fileio import atomic_write_text
 
 REPO = Path(__file__).resolve().parent.parent
@@ -38,6 +38,8 @@ SPEED_TOLERANCE = 0.02
 """m/s: how far a mean payload speed may move and still count as the same."""
 YAW_TOLERANCE = 0.02
 """rad/s: the same for a mean yaw rate."""
+FALLS_SIGNIFICANCE = 0.05
+"""Two fall counts differ when Fisher's exact test gives a p-value below this."""
 
 _GRID_KEYS = ("masses", "speeds", "yaw_rates", "name")  # SweepConfig's own
 _ROLLOUT_KEYS = ("level", "episodes", "seed", "backend")  # each cell's EvalConfig
@@ -116,19 +118,20 @@ def committed(run_dir: Path, tag: str) -> dict[str, Any] | None:
 def compare(fresh: dict[str, Any], old: dict[str, Any] | None) -> tuple[str, list[str]]:
     """``("same" | "moved" | "new", reasons)``: a fresh sweep row against the committed one.
 
-    The fresh fall count must lie in the committed count's exact 95 %
-    interval (a committed 0 / 64 allows up to 3 / 64, a committed 1 / 64 0 to
-    5); the mean speed (and the yaw rate on a turning command) within the
+    The fall counts have moved when they differ beyond what the draw of the
+    starts explains: Fisher's exact test of the two counts at the 5 % level
+    (0 against 1 of 64 is the same; 1 against 8, or 0 against 6, of 64 has moved).  The mean
+    speed (and the yaw rate on a turning command) must lie within the
     tolerance.
     """
     if old is None:
         return "new", ["nothing committed to compare with"]
     reasons = []
-    lo, hi = metrics.fall_rate_interval(int(old["falls"]), int(old["episodes"]))
-    if not lo - 1e-12 <= fresh["falls"] / fresh["episodes"] <= hi + 1e-12:
+    p = falls_differ(fresh["falls"], fresh["episodes"], int(old["falls"]), int(old["episodes"]))
+    if p < FALLS_SIGNIFICANCE:
         was = f"{old['falls']}/{old['episodes']}"
-        reasons.append(f"falls {fresh['falls']}/{fresh['episodes']} outside the committed "
-                       f"{was}'s interval {lo:.1%}-{hi:.1%}")  # fmt: skip
+        reasons.append(f"falls {fresh['falls']}/{fresh['episodes']} against the committed "
+                       f"{was} (Fisher's exact p = {p:.3f})")  # fmt: skip
     checks = [("mean_forward_speed", SPEED_TOLERANCE, "m/s")]
     if fresh["yaw_rate"] != 0:
         checks.append(("mean_yaw_rate", YAW_TOLERANCE, "rad/s"))
@@ -138,6 +141,14 @@ def compare(fresh: dict[str, Any], old: dict[str, Any] | None) -> tuple[str, lis
             reasons.append(f"{key} {_num(a)} against the committed {_num(b)} {unit} "
                            f"(tolerance {tol:g})")  # fmt: skip
     return ("moved" if reasons else "same"), reasons
+
+
+def falls_differ(falls: int, episodes: int, old_falls: int, old_episodes: int) -> float:
+    """Fisher's exact two-sided p-value that two fall counts come from one fall rate."""
+    from scipy.stats import fisher_exact
+
+    table = [[falls, episodes - falls], [old_falls, old_episodes - old_falls]]
+    return float(fisher_exact(table)[1])
 
 
 def _num(x) -> str:

@@ -66,15 +66,14 @@ def test_a_moved_number_fails_loudly_and_accept_makes_it_the_committed_one(tmp_p
     assert (out / "remake.md").read_text().count("| 0 | run |") == 1
 
     # A committed summary that says both starts fell, at another speed: the
-    # fresh 0 / 2 lies outside its interval (16-100 %), and the speed moved.
+    # speed moved (two starts are too few for the falls to differ by chance).
     committed = {**summary, "falls": 2, "mean_forward_speed": summary["mean_forward_speed"] - 0.1}
     (run / "eval" / f"{record['tag']}.json").write_text(json.dumps(committed))
     (run / "sweep" / "t.png").write_bytes(b"old figure")
     with pytest.raises(SystemExit) as e:
         results_cli.main(args)
     assert "1 numbers moved beyond their intervals" in str(e.value)
-    assert "falls 0/2 outside the committed 2/2's interval" in str(e.value)
-    assert "mean_forward_speed" in str(e.value)
+    assert "mean_forward_speed" in str(e.value) and "falls" not in str(e.value).split("\n", 1)[1]
     assert (run / "sweep" / "t.png").read_bytes() == b"old figure"  # left alone
 
     # As committed again: it passes, and the figures are redrawn in the run.
@@ -93,11 +92,18 @@ def test_what_counts_as_moved():
     old = {"falls": 1, "episodes": 64, "mean_forward_speed": 0.50, "mean_yaw_rate": -0.19}
     fresh = {**old, "yaw_rate": -0.2}
     assert remake.compare(fresh, old) == ("same", [])
-    # Within the committed 1 / 64's interval (0.04-8.4 %): 0 to 5 of 64.
+    # Fisher's exact test at 5 %: 0 or 7 against 1 of 64 is chance (p 1.0, 0.062),
+    # 8 is not (p 0.033).
     assert remake.compare({**fresh, "falls": 0}, old)[0] == "same"
-    assert remake.compare({**fresh, "falls": 5}, old)[0] == "same"
-    verdict, why = remake.compare({**fresh, "falls": 6}, old)
-    assert verdict == "moved" and "falls 6/64 outside the committed 1/64's interval" in why[0]
+    assert remake.compare({**fresh, "falls": 7}, old)[0] == "same"
+    verdict, why = remake.compare({**fresh, "falls": 8}, old)
+    assert verdict == "moved" and "falls 8/64 against the committed 1/64 (Fisher" in why[0]
+    assert (
+        remake.compare({**fresh, "falls": 1, "episodes": 16}, {**old, "falls": 0, "episodes": 64})[
+            0
+        ]
+        == "same"
+    )
     assert remake.compare({**fresh, "mean_forward_speed": 0.519}, old)[0] == "same"
     assert remake.compare({**fresh, "mean_forward_speed": 0.53}, old)[0] == "moved"
     assert remake.compare({**fresh, "mean_yaw_rate": -0.15}, old)[0] == "moved"

@@ -24,6 +24,7 @@ OUT_OF_RANGE = {
     "backend": "gpu",
     "reward_aggregation": "sum",
     "reset_joint_noise": 0.6,
+    "action_delay": 4,
     "scene.num_agents": 0,
     "scene.payload_mass": 0.0,
     "scene.payload_size": (4.0, 0.0, 0.2),

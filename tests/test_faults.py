@@ -342,7 +342,8 @@ def test_other_boolean_spellings_are_refused_by_name(flag, text, capsys):
     with pytest.raises(SystemExit):
         train_cli.build_parser().parse_args([flag, text])
     err = capsys.readouterr().err
-    assert f"argument {flag}" in err and "not a boolean" in err
+    # argparse names the flag by both its spellings (--random-initial-step/--random_initial_step)
+    assert f"argument {flag.replace('_', '-')}/{flag}" in err and "not a boolean" in err
 
 
 def test_evaluations_with_another_seed_or_episode_count_are_kept_apart():

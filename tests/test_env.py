@@ -56,23 +56,33 @@ def test_commands_are_drawn_per_episode_within_range(rough):
     np.testing.assert_array_equal(states.info["command"][:, 1:], 0.0)
 
 
+# Steps stood before the episode's counter is moved to its last step: the
+# whole episode on MuJoCo C; 1.5 s on MJX (its 400 steps cost 56 s of a
+# 2-core machine, and test_mjx_agrees_with_mujoco_c ties its physics to C's).
+STAND_STEPS = {"mujoco": 399, "mjx": 150}
+
+
 def test_team_stands_400_steps_on_every_level_then_truncates(rough, batch):
     """Zero actions: nobody falls, the payload stays within a few cm, and the
     400th step truncates the episode and resets it on the same level."""
     env = rough.env
     state, zero = batch, jp.zeros((3, 4, 12))
     payload_z, trunk_h = [], []
-    for t in range(400):
+    stand = STAND_STEPS[env.backend]
+    for t in range(stand):
         state = rough.step(state, zero)
-        if t < 399:
-            assert not bool(jp.any(state.done)), f"episode ended early at step {t}"
-            payload_z.append(np.asarray(state.data.qpos[:, env.index.payload_qpos[2]]))
-            trunk_h.append(np.asarray(state.obs[:, :, 0]))  # own height above own terrain
+        assert not bool(jp.any(state.done)), f"episode ended early at step {t}"
+        payload_z.append(np.asarray(state.data.qpos[:, env.index.payload_qpos[2]]))
+        trunk_h.append(np.asarray(state.obs[:, :, 0]))  # own height above own terrain
     payload_z, trunk_h = np.array(payload_z), np.array(trunk_h)
     drift = payload_z - payload_z[0]
     assert np.abs(drift[:, 0]).max() < 0.03  # flat ground: within 3 cm
     assert np.abs(drift).max() < 0.06  # rough levels: the payload settles on the supports
     assert np.abs(trunk_h - scene.STANDING_HEIGHT).max() < 0.05
+    assert env.config.episode_length == 400
+    np.testing.assert_array_equal(state.info["step"], stand)
+    last = jp.full_like(state.info["step"], env.config.episode_length - 1)
+    state = rough.step(state.replace(info={**state.info, "step": last}), zero)  # the 400th
     np.testing.assert_array_equal(state.done, 1.0)
     np.testing.assert_array_equal(state.metrics["event/truncation"], 1.0)
     np.testing.assert_array_equal(state.info["step"], 0)

@@ -29,6 +29,7 @@ from quadteam.checks import (
     require,
     validate,
 )
+from quadteam.observations import OBSERVATIONS
 from quadteam.physics import BACKENDS
 from quadteam.randomize import RandomizeConfig
 from quadteam.rewards import AGGREGATIONS, Sharpness, Weights
@@ -237,10 +238,18 @@ class ScenarioConfig:
     so on flat ground a deterministic policy repeats one episode; evaluations
     set their own (:class:`quadteam.evaluate.EvalConfig`)."""
 
+    observation: str = "paper"
+    """What each robot's network reads: ``paper`` (Section II-B: every robot's
+    46 numbers and the payload's 12, 196 for four robots) or ``local`` (its
+    own block, its vertex and the payload seen from its trunk, and its two
+    neighbours on the payload: 72 numbers for any team size; see
+    :mod:`quadteam.observations`)."""
+
     def __post_init__(self):
         validate(
             self,
             {
+                "observation": one_of(OBSERVATIONS),
                 "episode_length": at_least(1),
                 "reset_joint_noise": between(0.0, 0.5),
                 "action_delay": between(0, MAX_ACTION_DELAY),

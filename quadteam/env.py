@@ -73,12 +73,13 @@ class TeamEnv:
         sc = config.scene
         self.num_agents = sc.num_agents
         self.action_size = scene.NUM_JOINTS
-        self.observation_size = observations.observation_size(sc.num_agents)
+        self.observation_size = observations.observation_size(sc.num_agents, config.observation)
         self.dt = sc.control_dt
         resample = config.command.resample_s
         self._resample_steps = max(1, round(resample / self.dt)) if resample > 0 else 0
         self._push_steps = max(1, round(config.push.every_s / self.dt))
         self._obs_noise_scale = observations.noise_scales(config.obs_noise)
+        self._local_noise_scale = jp.asarray(observations.local_noise_scales(config.obs_noise))
 
         # Terrain curriculum buffers: heights [L, V, nrow, ncol] in metres, and
         # the same as MuJoCo heightfield data (normalized by the elevation scale).
@@ -479,10 +480,17 @@ class TeamEnv:
     ) -> jax.Array:
         tgt = self._targets(kin, info) if tgt is None else tgt
         blocks, payload = observations.blocks(kin, info["command"], tgt, self._standing)
-        if self.config.obs_noise.on:  # one draw per sensor, the same in every agent's row
-            agent_scale, payload_scale = self._obs_noise_scale
+        noisy = self.config.obs_noise.on
+        if noisy:
             key_a, key_p = jax.random.split(jax.random.fold_in(info["rng"], info["step"]))
             draw = functools.partial(jax.random.uniform, minval=-1.0, maxval=1.0)
+        if self.config.observation == "local":
+            rows = observations.local_rows(blocks, kin, tgt)
+            if noisy:  # each robot its own sensors: a draw per row
+                rows = rows + self._local_noise_scale * draw(key_a, rows.shape)
+            return rows
+        if noisy:  # one draw per sensor, the same in every agent's row
+            agent_scale, payload_scale = self._obs_noise_scale
             blocks = blocks + agent_scale * draw(key_a, blocks.shape)
             payload = payload + payload_scale * draw(key_p, payload.shape)
         return observations.assemble(blocks, payload)

@@ -34,11 +34,12 @@ from quadteam.config import (
 )
 from quadteam.env import TeamEnv, shared_env
 from quadteam.fileio import atomic_path, atomic_savez_compressed, atomic_write_text
+from quadteam.ppo.networks import LAYOUT_REGISTRY
 from quadteam.ppo.normalizer import preprocessor
 from quadteam.ppo.rollout import make_policy
 from quadteam.ppo.train import make_networks
 from quadteam.randomize import QUANTITIES
-from quadteam.scene import MAX_PAYLOAD_MASS
+from quadteam.scene import MAX_AGENTS, MAX_PAYLOAD_MASS, MIN_AGENTS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,8 +90,20 @@ class EvalConfig:
     action_delay: int | None = None
     """Control steps of action latency (``ScenarioConfig.action_delay``);
     default the run's own (0 unless it trained with one)."""
+    num_agents: int | None = None
+    """Robots in the team; default the run's.  Another team size needs a
+    policy for any team (the ``local`` observation and the ``pooled`` layout)."""
+    payload_size: tuple[float, float] | None = None
+    """Payload length and width (m); default the run's (its thickness is kept)."""
 
     def __post_init__(self):
+        if self.num_agents is not None and not MIN_AGENTS <= self.num_agents <= MAX_AGENTS:
+            raise ValueError(f"num_agents={self.num_agents} must lie in [{MIN_AGENTS}, "
+                             f"{MAX_AGENTS}]")  # fmt: skip
+        if self.payload_size is not None and (
+            len(self.payload_size) != 2 or not all(x > 0 for x in self.payload_size)
+        ):
+            raise ValueError(f"payload_size={self.payload_size} needs a positive length and width")
         if not 0 <= self.push_speed <= 2.0:
             raise ValueError(f"push_speed={self.push_speed} must lie in [0, 2] m/s")
         if not self.push_every_s > 0:
@@ -132,12 +145,17 @@ def eval_env(run_dir: Path, ec: EvalConfig) -> TeamEnv:
     """The world the run trained in (its ``config.json``), changed only where
     ``ec`` names a value, at one fixed command.  Another ``ec.scenario`` than
     the run's starts from that scenario's file, with the run's team."""
-    trained, _ = rundir.load_config(run_dir)
+    trained, train_cfg = rundir.load_config(run_dir)
     own = ec.scenario is None or ec.scenario == trained.name
     base = trained if own else load_scenario(ec.scenario)
     overrides: dict[str, Any] = {"payload_mass": ec.payload_mass or trained.scene.payload_mass}
-    if not own:
-        overrides["num_agents"] = trained.scene.num_agents
+    check_team_size(run_dir, trained, train_cfg, ec.num_agents)
+    overrides["num_agents"] = ec.num_agents or trained.scene.num_agents
+    overrides["observation"] = trained.observation
+    if ec.payload_size is not None:
+        overrides["payload_size"] = (*ec.payload_size, trained.scene.payload_size[2])
+    elif not own:
+        overrides["payload_size"] = trained.scene.payload_size
     speed = ec.forward_speed
     if speed is None:
         speed = float(np.mean(base.command.forward_speed))
@@ -166,6 +184,20 @@ def eval_env(run_dir: Path, ec: EvalConfig) -> TeamEnv:
     if ec.payload_com_offset:
         overrides["randomize.payload_com_offset"] = (ec.payload_com_offset,) * 2
     return shared_env(override_scenario(base, **overrides))
+
+
+def check_team_size(run_dir: Path, trained, train_cfg, num_agents: int | None) -> None:
+    """A ValueError unless the run's policy can drive ``num_agents`` robots:
+    the paper's observation and every layout but ``pooled`` fix the team's size."""
+    if num_agents is None or num_agents == trained.scene.num_agents:
+        return
+    layout = LAYOUT_REGISTRY[train_cfg.layout]
+    if trained.observation != "local" or not layout.any_team:
+        raise ValueError(
+            f"num_agents={num_agents}: {run_dir} trained a team of {trained.scene.num_agents} "
+            f"on the {trained.observation} observation with the {layout.name} layout, which fix "
+            "its size; a policy for any team trains with --env observation=local --layout pooled"
+        )
 
 
 def evaluate(
@@ -210,6 +242,10 @@ def evaluate(
         },
         "seed": ec.seed,
         "deterministic": ec.deterministic,
+        "num_agents": env.num_agents,
+        "trained_num_agents": trained.scene.num_agents,
+        "payload_size": list(env.config.scene.payload_size[:2]),
+        "trained_payload_size": list(trained.scene.payload_size[:2]),
         "payload_mass": env.config.scene.payload_mass,
         "command": {
             "forward_speed": env.config.command.forward_speed[0],
@@ -304,6 +340,17 @@ def outside_training(summary: dict, trained) -> list[str]:
                      f"{trained.terrain.seed}'s")  # fmt: skip
     if summary["scenario"] != trained.name:
         notes.append(f"scenario {summary['scenario']}, trained on {trained.name}")
+    if summary.get("num_agents", trained.scene.num_agents) != trained.scene.num_agents:
+        notes.append(f"a team of {summary['num_agents']}, trained with "
+                     f"{trained.scene.num_agents}")  # fmt: skip
+    if summary.get("payload_size", list(trained.scene.payload_size[:2])) != list(
+        trained.scene.payload_size[:2]
+    ):
+        x, y = summary["payload_size"]
+        notes.append(
+            f"a {x:g} x {y:g} m payload, trained with "
+            f"{trained.scene.payload_size[0]:g} x {trained.scene.payload_size[1]:g} m"
+        )
     if summary.get("action_delay", 0) != trained.action_delay:
         notes.append(f"action delay {summary['action_delay']} control steps, trained with "
                      f"{trained.action_delay}")  # fmt: skip
@@ -439,8 +486,18 @@ def _tag(s: dict) -> str:
         f"{'_f{:g}'.format(s['ground_friction']) if s.get('ground_friction') is not None else ''}"
         f"{'_c{:g}'.format(s['payload_com_offset']) if s.get('payload_com_offset') else ''}"
         f"{'_d{}'.format(s['action_delay']) if s.get('action_delay') else ''}"
-        f"_n{s['episodes']}_s{s['seed']}"
+        f"{_team_tag(s)}_n{s['episodes']}_s{s['seed']}"
     )
+
+
+def _team_tag(s: dict) -> str:
+    """``_a6`` (and ``_P3x3``) where the team or the payload is not the run's own."""
+    n = s.get("num_agents")
+    tag = f"_a{n}" if n is not None and n != s.get("trained_num_agents", n) else ""
+    size = s.get("payload_size")
+    if size is not None and size != s.get("trained_payload_size", size):
+        tag += "_P{:g}x{:g}".format(*size)
+    return tag
 
 
 def agent_yaw_error(qpos: jax.Array, idx) -> jax.Array:

@@ -135,30 +135,50 @@ def policy_graph(
     return model
 
 
-def _team_description(scenario, layout: str, files: list[str], source: dict) -> dict[str, Any]:
-    from quadteam.observations import AGENT_LAYOUT, PAYLOAD_LAYOUT
+_UNITS = {"h": "m", "theta": "rad", "q": "rad", "qd": "rad/s", "v": "m/s", "omega": "rad/s",
+          "contact": "0/1", "p_R": "m", "h_tgt": "m", "v_tgt": "m/s", "e_v": "m/s",
+          "e_w": "rad/s", "s_vr": "m", "p": "m", "vertex": "m", "yaw": "rad"}  # fmt: skip
 
-    units = {"h": "m", "theta": "rad", "q": "rad", "qd": "rad/s", "v": "m/s", "omega": "rad/s",
-             "contact": "0/1", "p_R": "m", "h_tgt": "m", "v_tgt": "m/s", "e_v": "m/s",
-             "e_w": "rad/s", "s_vr": "m", "p": "m"}  # fmt: skip
+
+def _unit(name: str) -> str:
+    return _UNITS.get(name, _UNITS.get(name.split("_")[-1], ""))
+
+
+def _observation_blocks(scenario) -> tuple[list[dict], str]:
+    """The observation row's blocks (name, offset, size, unit) and what a row is."""
+    from quadteam.observations import AGENT_LAYOUT, LOCAL_LAYOUT, PAYLOAD_LAYOUT
+
+    if scenario.observation == "local":
+        rows = [("self", LOCAL_LAYOUT)]
+        what = ("file i reads row i of the environment's obs: robot i's own view (its block, "
+                "its vertex and the payload from its trunk, its two neighbours on the payload; "
+                "quadteam/observations.py, the local observation)")  # fmt: skip
+    else:
+        rows = [("self" if a == 0 else f"agent +{a} (cyclic order)", AGENT_LAYOUT)
+                for a in range(scenario.scene.num_agents)]  # fmt: skip
+        rows.append(("payload", PAYLOAD_LAYOUT))
+        what = (
+            "file i reads row i of the environment's obs: its own block first, then the "
+            "others in cyclic order, then the payload (quadteam/observations.py)"
+        )
     blocks, offset = [], 0
-    for a in range(scenario.scene.num_agents):
-        who = "self" if a == 0 else f"agent +{a} (cyclic order)"
-        for name, size in AGENT_LAYOUT:
+    for who, layout in rows:
+        for name, size in layout:
             blocks.append({"block": who, "name": name, "offset": offset, "size": size,
-                           "unit": units.get(name, "")})  # fmt: skip
+                           "unit": _unit(name)})  # fmt: skip
             offset += size
-    for name, size in PAYLOAD_LAYOUT:
-        blocks.append({"block": "payload", "name": name, "offset": offset, "size": size,
-                       "unit": units.get(name, "")})  # fmt: skip
-        offset += size
+    return blocks, what
+
+
+def _team_description(scenario, layout: str, files: list[str], source: dict) -> dict[str, Any]:
+    blocks, what = _observation_blocks(scenario)
     return {
         "files": files,
         "layout": layout,
         "observation": {
-            "size": offset,
-            "row": "file i reads row i of the environment's obs: its own block first, then the "
-            "others in cyclic order, then the payload (quadteam/observations.py)",
+            "mode": scenario.observation,
+            "size": sum(b["size"] for b in blocks),
+            "row": what,
             "blocks": blocks,
         },
         "action": {
@@ -178,6 +198,7 @@ def export(run_dir: Path, out_dir: Path | None = None) -> dict[str, Any]:
     """Writes one ``robot_<i>.onnx`` per robot and ``team.json`` to ``out_dir``
     (default ``run_dir/onnx``); returns the description.  The centralized
     layout is one network for the team: ``team.onnx``, 48 outputs."""
+    from quadteam.ppo.networks import LAYOUT_REGISTRY
     from quadteam.rundir import POLICY_FILE, load_config, read_policy_arrays
     from quadteam.scene import STANDING_POSE
 
@@ -190,6 +211,8 @@ def export(run_dir: Path, out_dir: Path | None = None) -> dict[str, Any]:
     arrays = read_policy_arrays(run_dir / POLICY_FILE)
     n = scenario.scene.num_agents
     mean, var = arrays["normalizer/mean"], arrays["normalizer/var"]
+    if mean.ndim == 1:  # one row of statistics for every robot (the pooled layout)
+        mean, var = np.broadcast_to(mean, (n, mean.size)), np.broadcast_to(var, (n, var.size))
     standing = np.asarray(STANDING_POSE, np.float32)
     out_dir.mkdir(parents=True, exist_ok=True)
     files = []
@@ -200,7 +223,8 @@ def export(run_dir: Path, out_dir: Path | None = None) -> dict[str, Any]:
     else:
         for i in range(n):
             per_agent = layout == "decentralized"
-            agent_id = None if per_agent else np.eye(n, dtype=np.float32)[i]
+            indexed = LAYOUT_REGISTRY[layout].agent_id
+            agent_id = np.eye(n, dtype=np.float32)[i] if indexed else None
             model = policy_graph(_layers(arrays, i if per_agent else None), mean[i], var[i],
                                  standing, scenario.action_scale, f"robot_{i}",
                                  agent_id)  # fmt: skip
@@ -230,6 +254,7 @@ def world_description(scenario) -> dict[str, Any]:
         "command_limits": {name: limit for name, limit, _ in COMMAND_LIMITS},
         "episode_length": scenario.episode_length,
         "action_scale": scenario.action_scale,
+        "observation": scenario.observation,
         "reset_joint_noise": scenario.reset_joint_noise,
         "action_delay": scenario.action_delay,  # control steps before an action acts
         # Rough ground: the top level's terrains, in terrain.npz; none on a plane.

@@ -60,8 +60,19 @@ AGENT_SIZE = sum(n for _, n in AGENT_LAYOUT)  # 46
 PAYLOAD_SIZE = sum(n for _, n in PAYLOAD_LAYOUT)  # 12
 
 
-def observation_size(num_agents: int) -> int:
-    """Length of the vector each agent reads: 196 for four agents."""
+OBSERVATIONS = ("paper", "local")
+"""``ScenarioConfig.observation``: the paper's team-wide vector, or each robot's own."""
+
+
+def observation_size(num_agents: int, mode: str = "paper") -> int:
+    """Length of the vector each agent reads: 196 for four agents (the paper's),
+    :data:`LOCAL_SIZE` for any team (``local``)."""
+    if mode == "local":
+        return LOCAL_SIZE
+    if mode != "paper":
+        raise ValueError(
+            f"observation={mode!r} is unknown; choose one of {', '.join(OBSERVATIONS)}"
+        )
     return num_agents * AGENT_SIZE + PAYLOAD_SIZE
 
 
@@ -184,3 +195,89 @@ def blocks(kin, command: Array, tgt: dict, standing: Array) -> tuple[Array, Arra
         p=kin.payload_pos, theta=kin.payload_euler, v=kin.payload_vel, omega=kin.payload_angvel
     )
     return agent, payload
+
+
+# --- The local observation: one robot's own view, the same size for any team --
+#
+# ``observation = "local"`` (beyond the paper; decMBC and decPLM's setting):
+# a robot reads its own block (:data:`AGENT_LAYOUT`, whose targets are its
+# own vertex's), where its vertex and the payload are seen from its own
+# trunk, and its two neighbours on the payload's perimeter (the vertices
+# before and after its own, counter-clockwise: :func:`quadteam.scene.
+# vertex_offsets`) as relative positions and velocities.  Nothing in it
+# counts or orders the team, so one network reads it for any N (2-8; with
+# two robots both neighbours are the other one).  "Heading frame": rotated
+# by minus the robot's own yaw, x ahead and y to its left.
+
+NEIGHBOUR_LAYOUT: tuple[tuple[str, int], ...] = (
+    ("p", 2),  # its trunk minus mine, x-y, my heading frame (m)
+    ("v", 2),  # its trunk velocity minus mine, x-y, my heading frame (m/s)
+    ("yaw", 1),  # its yaw minus mine, wrapped (rad)
+    ("s_vr", 1),  # its distance to its own vertex (m)
+)
+NEIGHBOURS = ("prev", "next")
+LOCAL_LAYOUT: tuple[tuple[str, int], ...] = (
+    *AGENT_LAYOUT,
+    ("vertex", 2),  # my vertex minus my trunk, x-y, heading frame (m)
+    ("payload_p", 3),  # payload centre minus my trunk: x-y heading frame, z (m)
+    ("payload_theta", 3),  # payload roll, pitch, and yaw minus mine (rad)
+    ("payload_v", 3),  # payload velocity: x-y heading frame, z (m/s)
+    ("payload_omega", 3),  # payload angular velocity, world (rad/s)
+    *((f"{n}_{name}", k) for n in NEIGHBOURS for name, k in NEIGHBOUR_LAYOUT),
+)
+LOCAL_SLICES = slices(LOCAL_LAYOUT)
+LOCAL_SIZE = sum(n for _, n in LOCAL_LAYOUT)  # 72
+
+
+def local_rows(agent_blocks: Array, kin, tgt: dict) -> Array:
+    """Every robot's local observation, ``[A, LOCAL_SIZE]``, from its paper block
+    ``[A, 46]`` (of :func:`blocks`, noise included) and the step's readings."""
+    jp = namespace(agent_blocks, kin.agent_pos)
+    num_agents = agent_blocks.shape[0]
+    yaw = kin.agent_euler[:, 2]
+    heading = targets.rot_z(-yaw)  # [A, 2, 2]
+
+    def mine(xy):  # [A, 2] world -> each robot's heading frame
+        return jp.einsum("aij,aj->ai", heading, xy)
+
+    xy, vel = kin.agent_pos[:, :2], kin.agent_vel[:, :2]
+    d = kin.payload_pos[None, :] - kin.agent_pos
+    payload_v = jp.broadcast_to(kin.payload_vel, (num_agents, 3))
+    s_vr = agent_blocks[:, AGENT_SLICES["s_vr"]]
+    parts = [
+        agent_blocks,
+        mine(tgt["vertex"] - xy),
+        mine(d[:, :2]), d[:, 2:],
+        jp.broadcast_to(kin.payload_euler[:2], (num_agents, 2)),
+        targets.wrap_angle(kin.payload_euler[2] - yaw)[:, None],
+        mine(payload_v[:, :2]), payload_v[:, 2:],
+        jp.broadcast_to(kin.payload_angvel, (num_agents, 3)),
+    ]  # fmt: skip
+    agents = np.arange(num_agents)
+    for shift in (-1, 1):  # prev, next
+        j = (agents + shift) % num_agents
+        parts += [mine(xy[j] - xy), mine(vel[j] - vel),
+                  targets.wrap_angle(yaw[j] - yaw)[:, None], s_vr[j]]  # fmt: skip
+    return jp.concatenate(parts, axis=-1)
+
+
+def local_noise_scales(noise) -> np.ndarray:
+    """Half-widths of the sensor noise for one local row ``[LOCAL_SIZE]``: the
+    robot's own block as in the paper's; what it sees of the payload and of
+    its neighbours: positions with the payload's noise (``noise.payload``),
+    angles with ``base_euler``, velocities with ``base_vel`` and the payload's
+    angular velocity with ``base_angvel``."""
+    agent, _ = noise_scales(noise)
+    row = np.zeros(LOCAL_SIZE, np.float32)
+    row[:AGENT_SIZE] = agent
+    for name, _n in LOCAL_LAYOUT[len(AGENT_LAYOUT) :]:
+        if name == "payload_omega":
+            scale = noise.base_angvel
+        elif name.endswith("_v"):
+            scale = noise.base_vel
+        elif name.endswith(("_yaw", "_theta")):
+            scale = noise.base_euler
+        else:
+            scale = noise.payload
+        row[LOCAL_SLICES[name]] = scale
+    return row

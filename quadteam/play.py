@@ -181,6 +181,8 @@ class World:
             self.episode_length = int(w["episode_length"])
             self.action_scale = float(w["action_scale"])
             self.action_delay = int(w.get("action_delay", 0))  # exports before it had none
+            self.observation = str(w.get("observation", "paper"))
+            observations.observation_size(2, self.observation)  # a ValueError if unknown
             rough = w["terrain"]
             terrain_file = None if rough is None else str(rough["file"])
         except (KeyError, TypeError, ValueError, AttributeError) as e:
@@ -235,7 +237,10 @@ class World:
         """``(obs [A, O], readings, targets)`` of ``d``, as the environment computes them."""
         kin = readings.read(self.index, d, self.heights[variant], self.height_at, fresh)
         tgt = targets.team_targets(kin, command, self.vertices, self.radii, self.targets_cfg)
-        return observations.assemble(*observations.blocks(kin, command, tgt, self.standing)), kin
+        blocks, payload = observations.blocks(kin, command, tgt, self.standing)
+        if self.observation == "local":
+            return observations.local_rows(blocks, kin, tgt), kin
+        return observations.assemble(blocks, payload), kin
 
     def events(self, kin) -> dict[str, float]:
         return readings.termination_events(kin, self.termination, self.sc.payload_rest_height)
@@ -316,9 +321,11 @@ def _load(directory: Path, payload_mass: float | None) -> tuple[Team, World]:
         world = World(directory, payload_mass)
     except ValueError as e:  # a mass the scene's rules refuse, say
         raise PlayError(str(e)) from None
-    if world.sc.num_agents * observations.AGENT_SIZE + observations.PAYLOAD_SIZE != team.obs_size:
-        raise PlayError(f"{WORLD_FILE} has {world.sc.num_agents} robots, whose observation is "
-                        f"not the {team.obs_size} numbers the team reads")  # fmt: skip
+    size = observations.observation_size(world.sc.num_agents, world.observation)
+    if size != team.obs_size:
+        raise PlayError(f"{WORLD_FILE} has {world.sc.num_agents} robots, whose "
+                        f"{world.observation} observation is not the {team.obs_size} numbers "
+                        "the team reads")  # fmt: skip
     return team, world
 
 
@@ -393,7 +400,9 @@ def inference_rate(path: Path, steps: int = 2000, threads: int = 1) -> dict[str,
     observation per robot (batch 1), on ``threads`` cores."""
     directory = export_dir(path)
     team = Team(directory, threads=threads)
-    robots = (team.obs_size - observations.PAYLOAD_SIZE) // observations.AGENT_SIZE
+    robots = (
+        team.num_agents or (team.obs_size - observations.PAYLOAD_SIZE) // observations.AGENT_SIZE
+    )
     obs = np.random.default_rng(0).normal(size=(1, robots, team.obs_size)).astype(np.float32)
     for _ in range(50):  # warm-up
         team.act(obs)

@@ -21,7 +21,8 @@ from quadteam.evaluate import EvalConfig, evaluate, speed_text, writable_dir
 from quadteam.fileio import atomic_write_text
 
 COLUMNS = (
-    "scenario", "backend", "trained_backend", "deterministic", "payload_mass", "forward_speed",
+    "scenario", "backend", "trained_backend", "deterministic", "num_agents", "payload_mass",
+    "forward_speed",
     "yaw_rate", "zscale", "joint_noise", "push_speed", "obs_noise_scale", "ground_friction",
     "payload_com_offset", "action_delay",
     "episodes", "falls", "payload_drops", "mean_forward_speed", "mean_yaw_rate",
@@ -48,17 +49,31 @@ class SweepConfig:
     """Commanded forward speeds (m/s); None: the middle of the run's range."""
     yaw_rates: tuple[float | None, ...] = (None,)
     """Commanded yaw rates (rad/s); None: the middle of the run's range."""
+    num_agents: tuple[int | None, ...] = (None,)
+    """Team sizes; None: the run's (another needs a policy for any team)."""
+    mass_per_robot: float | None = None
+    """Instead of ``masses``: each cell's payload is this many kg per robot of
+    its team (2.0: the paper's 8 kg for four robots), so that every team
+    carries the same share; ``num_agents`` must then name every size."""
     rollout: EvalConfig = EvalConfig()
     """Every cell's evaluation, its mass and command set by the grid."""
     name: str = "sweep"
     """File stem of the table under ``run_dir/sweep/``."""
 
     def __post_init__(self):
-        for field in ("masses", "speeds", "yaw_rates"):
+        for field in ("masses", "speeds", "yaw_rates", "num_agents"):
             if not getattr(self, field):
                 raise ValueError(f"{field} needs at least one value")
         if any(m is None or not m > 0 for m in self.masses):
             raise ValueError(f"masses={self.masses} must all be positive")
+        if self.mass_per_robot is not None:
+            if not self.mass_per_robot > 0:
+                raise ValueError(f"mass_per_robot={self.mass_per_robot} must be positive")
+            if self.masses != (8.0,) or None in self.num_agents:
+                raise ValueError("mass_per_robot sets each cell's mass from its team size: give "
+                                 "num_agents for every cell and no masses")  # fmt: skip
+        if self.rollout.num_agents is not None:
+            raise ValueError("rollout.num_agents is the grid's to set (num_agents)")
         if not self.name or "/" in self.name or "\\" in self.name or self.name.startswith("."):
             raise ValueError(
                 f"name={self.name!r} must be a plain file stem (no '/', not starting with '.')"
@@ -70,11 +85,16 @@ class SweepConfig:
                              "yaw_rates), not the rollout's")  # fmt: skip
 
     def cells(self) -> list[EvalConfig]:
-        """One evaluation per (mass, speed, yaw rate) of the grid, in order."""
-        return [
-            dataclasses.replace(self.rollout, payload_mass=m, forward_speed=v, yaw_rate=w)
-            for m, v, w in itertools.product(self.masses, self.speeds, self.yaw_rates)
-        ]
+        """One evaluation per (team size, mass, speed, yaw rate) of the grid, in order;
+        each is checked as it is made, before the first is evaluated."""
+        cells = []
+        for n, m, v, w in itertools.product(self.num_agents, self.masses, self.speeds,
+                                            self.yaw_rates):  # fmt: skip
+            if self.mass_per_robot is not None:
+                m = round(self.mass_per_robot * n, 6)
+            cells.append(dataclasses.replace(self.rollout, payload_mass=m, forward_speed=v,
+                                             yaw_rate=w, num_agents=n))  # fmt: skip
+        return cells
 
 
 def row(summary: dict) -> dict:
@@ -85,6 +105,7 @@ def row(summary: dict) -> dict:
         "backend": summary["backend"],
         "trained_backend": summary["trained_backend"],
         "deterministic": summary["deterministic"],
+        "num_agents": summary.get("num_agents", 4),  # older summaries: the paper's four
         "payload_mass": summary["payload_mass"],
         "forward_speed": summary["command"]["forward_speed"],
         "yaw_rate": summary["command"]["yaw_rate"],
@@ -120,8 +141,9 @@ def sweep(run_dir: Path, sc: SweepConfig, progress=print, out: Path | None = Non
         summary = evaluate(run_dir, ec, video=False, out_dir=out / "eval")
         rows.append(row(summary))
         r = rows[-1]
+        team = f"{r['num_agents']} robots, " if len(sc.num_agents) > 1 else ""
         progress(
-            f"[{i}/{len(configs)}] {ec.payload_mass:g} kg, {r['forward_speed']:g} m/s, "
+            f"[{i}/{len(configs)}] {team}{ec.payload_mass:g} kg, {r['forward_speed']:g} m/s, "
             f"{r['yaw_rate']:g} rad/s: speed {speed_text(r['mean_forward_speed'])}, "
             f"falls {r['falls']}/{r['episodes']}"
         )

@@ -126,7 +126,7 @@ def rough(request):
 MJX_ENV_FIXTURES = {"rough_mjx", "flat_mjx", "randomized_mjx"}
 TRAINING_MODULES = {
     "test_runner", "test_faults", "test_faults_files", "test_export",
-    "test_ppo_train", "test_benchmark", "test_evaluate_world", "test_video",
+    "test_ppo_train", "test_benchmark", "test_evaluate_world", "test_video", "test_anyteam",
 }  # fmt: skip
 # Longest first (seconds on 2 quiet cores, measured with --durations).
 GROUP_ORDER = ["runner-mjx", "mjx-env", "test_runner", "test_faults", "test_faults_files",

@@ -23,6 +23,7 @@ OUT_OF_RANGE = {
     "action_scale": 0.0,
     "backend": "gpu",
     "reward_aggregation": "sum",
+    "observation": "global",
     "reset_joint_noise": 0.6,
     "action_delay": 4,
     "scene.num_agents": 0,

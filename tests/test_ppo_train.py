@@ -28,7 +28,7 @@ SMALL = TrainConfig(
 
 
 @pytest.mark.parametrize(
-    "layout, groups", [("decentralized", 4), ("centralized", 1), ("shared", 4)]
+    "layout, groups", [("decentralized", 4), ("centralized", 1), ("shared", 4), ("pooled", 4)]
 )
 def test_layouts_share_one_interface(layout, groups):
     nets = TeamNetworks(layout, 4, 196, 12, NetworkConfig(hidden=(8,)))
@@ -38,7 +38,8 @@ def test_layouts_share_one_interface(layout, groups):
     assert mean.shape == std.shape == (5, 4, 12)
     assert nets.value(params, obs).shape == (5, groups)
     kernel = params["policy"]["mlp"]["params"]["Dense_0"]["kernel"]
-    expected = {"decentralized": (4, 196, 8), "centralized": (196, 8), "shared": (200, 8)}
+    expected = {"decentralized": (4, 196, 8), "centralized": (196, 8), "shared": (200, 8),
+                "pooled": (196, 8)}  # fmt: skip
     assert kernel.shape == expected[layout]
 
 

@@ -58,6 +58,10 @@ def add_rollout_args(p: argparse.ArgumentParser) -> None:
         help="move the payload's centre of mass this far along its x axis (default 0)",
     )  # fmt: skip
     p.add_argument(
+        "--payload-size", type=float, nargs=2, default=None, metavar=("X", "Y"),
+        help="payload length and width in metres (default: the run's)",
+    )  # fmt: skip
+    p.add_argument(
         "--action-delay", type=int, default=None, metavar="STEPS",
         help="control steps between the policy's action and the controller (default: the "
         "run's own, 0 unless it trained with a latency)",
@@ -79,6 +83,7 @@ def rollout_fields(args) -> dict:
         "push_speed": args.push_speed, "push_every_s": args.push_every,
         "obs_noise_scale": args.obs_noise, "ground_friction": args.ground_friction,
         "payload_com_offset": args.payload_com_offset, "action_delay": args.action_delay,
+        "payload_size": tuple(args.payload_size) if args.payload_size else None,
     }  # fmt: skip
 
 
@@ -90,6 +95,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=None, help="commanded forward speed (m/s)")
     p.add_argument("--yaw-rate", type=float, default=None, help="commanded yaw rate (rad/s)")
     p.add_argument("--level", type=int, default=None, help="terrain level (zScale / 0.05)")
+    p.add_argument(
+        "--num-agents", type=int, default=None, metavar="N",
+        help="robots in the team (default: the run's; another N needs a policy trained with "
+        "--env observation=local --layout pooled)",
+    )  # fmt: skip
     p.add_argument(
         "--terrain-seed", type=int, default=None, metavar="N",
         help="draw the terrain stack from seed N (default: the run's own, the terrain it "
@@ -113,7 +123,7 @@ def main(argv: list[str] | None = None) -> dict:
         ec = EvalConfig(
             scenario=args.scenario, payload_mass=args.payload_mass, forward_speed=args.speed,
             yaw_rate=args.yaw_rate, level=args.level, terrain_seed=args.terrain_seed,
-            **rollout_fields(args),
+            num_agents=args.num_agents, **rollout_fields(args),
         )  # fmt: skip
         print(f"evaluating {args.run_dir}: {ec.episodes} episodes "
               f"({'mean' if ec.deterministic else 'stochastic'} policy, "

@@ -36,14 +36,24 @@ def build_parser() -> argparse.ArgumentParser:
         dest="masses",
         type=float,
         nargs="+",
-        default=[8.0],
+        default=None,
         metavar="KG",
+        help="payload masses (default 8)",
     )
     p.add_argument(
         "--speeds", "--speed", dest="speeds", type=float, nargs="+", default=None, metavar="M_PER_S"
     )
     p.add_argument("--yaw-rates", "--yaw-rate", dest="yaw_rates", type=float, nargs="+",
                    default=None, metavar="RAD_PER_S")  # fmt: skip
+    p.add_argument(
+        "--num-agents", dest="num_agents", type=int, nargs="+", default=None, metavar="N",
+        help="team sizes (default: the run's; others need a policy trained with "
+        "--env observation=local --layout pooled)",
+    )  # fmt: skip
+    p.add_argument(
+        "--mass-per-robot", type=float, default=None, metavar="KG",
+        help="instead of --masses: each team's payload is KG x its size (2: 8 kg for four)",
+    )  # fmt: skip
     p.add_argument("--scenario", default=None)
     p.add_argument("--level", type=int, default=None, help="terrain level (zScale / 0.05)")
     p.add_argument("--name", default="sweep", help="file stem under RUN_DIR/sweep/")
@@ -57,10 +67,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> list[dict]:
     args = build_parser().parse_args(argv)
+    args.masses_given = args.masses is not None
+    args.masses = args.masses or [8.0]
     restore_interrupts()
     try:
+        if args.mass_per_robot is not None and args.masses_given:
+            raise ValueError("--mass-per-robot and --masses each set the payload: give one")
         sc = SweepConfig(
-            masses=tuple(args.masses),
+            masses=tuple(args.masses) if args.masses_given else (8.0,),
+            num_agents=tuple(args.num_agents) if args.num_agents else (None,),
+            mass_per_robot=args.mass_per_robot,
             speeds=tuple(args.speeds) if args.speeds else (None,),
             yaw_rates=tuple(args.yaw_rates) if args.yaw_rates else (None,),
             rollout=EvalConfig(scenario=args.scenario, level=args.level, **rollout_fields(args)),

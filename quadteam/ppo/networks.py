@@ -14,6 +14,12 @@ code path for all three:
   canonical team order) and outputs all ``A * 12`` joint targets; one value.
 * ``shared``: one tree applied to every agent, with the agent's one-hot
   index appended to its observation (JaxMARL / Mava parameter sharing).
+* ``pooled`` (beyond the paper): one policy for every robot, with no index,
+  and a critic that sees the team through a mean over the robots of an
+  encoding of each one's observation (Deep Sets; MAPPO's centralised critic
+  made permutation-invariant).  Nothing in its parameters or its observation
+  statistics counts the robots, so with the ``local`` observation
+  (:mod:`quadteam.observations`) one parameter set runs any team size.
 
 Every layout returns actions as ``[..., A, 12]`` and values as ``[..., G]``,
 where ``G`` is the number of *learners*: ``A`` for decentralized and shared
@@ -50,6 +56,15 @@ class Layout:
     order), outputs every agent's actions; one learner (one value, one ratio)."""
     agent_id: bool = False
     """The agent's one-hot index is appended to its observation."""
+    pooled_critic: bool = False
+    """Each robot's value reads its own observation and the mean over the team
+    of an encoding of every robot's (:data:`POOL_WIDTH` numbers)."""
+
+    @property
+    def any_team(self) -> bool:
+        """Parameters and observation statistics of one size for every team:
+        one tree, no agent index, one row of statistics for all robots."""
+        return not (self.per_agent_trees or self.joint or self.agent_id)
 
     def num_learners(self, num_agents: int) -> int:
         """``G``: values and PPO ratios per environment."""
@@ -64,9 +79,13 @@ LAYOUT_REGISTRY: dict[str, Layout] = {
         Layout("centralized", "the paper's baseline: one network, 196 in, 48 out", joint=True),
         Layout("shared", "one tree for every agent, its one-hot index appended (JaxMARL / "
                "Mava parameter sharing)", agent_id=True),
+        Layout("pooled", "one policy for every robot, no index; a critic over the team's "
+               "mean-pooled encoding (any team size with the local observation)",
+               pooled_critic=True),
     )
 }  # fmt: skip
 LAYOUTS = tuple(LAYOUT_REGISTRY)
+POOL_WIDTH = 64  # the pooled critic's per-robot encoding
 
 
 class MLP(nn.Module):
@@ -124,8 +143,17 @@ class TeamNetworks:
         out = action_size * (num_agents if self.layout.joint else 1)
         self._policy = MLP(cfg.hidden, out, out_scale=0.01)
         self._value = MLP(cfg.hidden, 1, out_scale=1.0)
+        self._encoder = MLP(cfg.hidden[:1], POOL_WIDTH)
         self._in_size = obs_size + (num_agents if self.layout.agent_id else 0)
         self._out = out
+
+    @property
+    def stats_shape(self) -> tuple[int, ...]:
+        """Shape of the observation statistics: one row per robot (each row its
+        own), or one row for every robot under an any-team layout."""
+        if self.layout.any_team:
+            return (self.obs_size,)
+        return (self.num_agents, self.obs_size)
 
     # --- parameters ---------------------------------------------------------
 
@@ -138,10 +166,15 @@ class TeamNetworks:
         key_pi, key_v = jax.random.split(key)
         x = jp.zeros((self._in_size,))
         log_std = jp.full((self._out,), jp.log(self.cfg.init_std))
-        return {
-            "policy": {"mlp": self._policy.init(key_pi, x), "log_std": log_std},
-            "value": {"mlp": self._value.init(key_v, x)},
-        }
+        value = {"mlp": self._value.init(key_v, x)}
+        if self.layout.pooled_critic:
+            key_v, key_e = jax.random.split(key_v)
+            value = {
+                "mlp": self._value.init(key_v, jp.zeros((self._in_size + POOL_WIDTH,))),
+                "encoder": self._encoder.init(key_e, x),
+            }
+        return {"policy": {"mlp": self._policy.init(key_pi, x), "log_std": log_std},
+                "value": value}  # fmt: skip
 
     # --- forward ------------------------------------------------------------
 
@@ -173,7 +206,12 @@ class TeamNetworks:
 
     def value(self, params: dict, obs: jax.Array) -> jax.Array:
         """State value of each learner, ``[..., G]``."""
-        out = self._apply(self._value, params["value"]["mlp"], self._inputs(obs))
+        x = self._inputs(obs)
+        if self.layout.pooled_critic:  # [..., A, I] -> mean over A of [..., A, POOL_WIDTH]
+            team = jp.mean(self._encoder.apply(params["value"]["encoder"], x), axis=-2)
+            team = jp.broadcast_to(team[..., None, :], (*x.shape[:-1], POOL_WIDTH))
+            x = jp.concatenate([x, team], axis=-1)
+        out = self._apply(self._value, params["value"]["mlp"], x)
         return out if self.layout.joint else out[..., 0]  # [..., 1] or [..., A]
 
     def group(self, per_agent: jax.Array) -> jax.Array:

@@ -181,7 +181,7 @@ class WarmStart:
             _fit_raw(self.critic["params"]["value"], template["value"], "value")
             _fit_raw(self.critic["opt_state"], jax.eval_shape(trainer.init_opt, template),
                      "opt_state")  # fmt: skip
-        want = (env.num_agents, env.observation_size)
+        want = trainer.nets.stats_shape
         if self.arrays["normalizer/mean"].shape != want:
             raise WarmStartMismatch(
                 f"--init-from {self.path}: its observation statistics have shape "

@@ -399,7 +399,7 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         state = TrainState(
             params=params,
             opt_state=opt_state,
-            normalizer=init_stats((env.num_agents, env.observation_size)),
+            normalizer=init_stats(nets.stats_shape),
             env_state=env_state,
             episodes=init_episode_stats(cfg.num_envs),
             key=key,
@@ -517,7 +517,7 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         )
         normalizer = state.normalizer
         if cfg.normalize_observations:
-            normalizer = update_stats(normalizer, traj.obs.reshape(-1, *traj.obs.shape[2:]))
+            normalizer = update_stats(normalizer, traj.obs.reshape(-1, *nets.stats_shape))
 
         metrics = {k: jp.mean(v) for k, v in sgd_metrics.items()}
         metrics.update(_rollout_metrics(traj, finished, env_state, num_levels,

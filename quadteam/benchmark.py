@@ -197,7 +197,7 @@ def measure_training(
     hidden: tuple[int, ...] = (128, 256, 256),
 ) -> dict:
     """Env steps/s of whole PPO iterations (rollout, GAE, 4 epochs of SGD)."""
-    from quadteam.ppo.networks import NetworkConfig
+    from quadteam.networks import NetworkConfig
     from quadteam.ppo.train import TrainConfig, make_train
 
     cfg = TrainConfig(
@@ -314,7 +314,7 @@ def _training_rows(
     """Appends one row per layout (default all) and brax's PPO to ``rows``,
     calling ``save`` after each."""
     from quadteam.brax_compat import measure_brax_ppo
-    from quadteam.ppo.networks import LAYOUTS
+    from quadteam.networks import LAYOUTS
 
     print(
         f"{'training':>15} {env.backend:>8} {env.config.name:>16} {'compile s':>9} "
@@ -393,7 +393,7 @@ def main(argv: list[str] | None = None) -> dict:
             p.error(f"--batch {b}: must be at least 1")
     if args.steps < 1:
         p.error(f"--steps {args.steps}: must be at least 1")
-    from quadteam.ppo.networks import LAYOUTS
+    from quadteam.networks import LAYOUTS
 
     for layout in args.layouts or ():
         if layout not in LAYOUTS:

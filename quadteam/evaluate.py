@@ -34,10 +34,8 @@ from quadteam.config import (
 )
 from quadteam.env import TeamEnv, shared_env
 from quadteam.fileio import atomic_path, atomic_savez_compressed, atomic_write_text
-from quadteam.ppo.networks import LAYOUT_REGISTRY
-from quadteam.ppo.normalizer import preprocessor
-from quadteam.ppo.rollout import make_policy
-from quadteam.ppo.train import make_networks
+from quadteam.networks import LAYOUT_REGISTRY, make_networks, make_policy
+from quadteam.normalizer import preprocessor
 from quadteam.randomize import QUANTITIES
 from quadteam.scene import MAX_AGENTS, MAX_PAYLOAD_MASS, MIN_AGENTS
 

@@ -34,7 +34,7 @@ from quadteam.fileio import atomic_write_bytes, atomic_write_text
 
 OPSET = 17
 LEAKY_SLOPE = 0.01  # flax.linen.leaky_relu's default (Table I: Leaky ReLU)
-NORM_EPS, NORM_CLIP = 1e-6, 10.0  # quadteam.ppo.normalizer.normalize
+NORM_EPS, NORM_CLIP = 1e-6, 10.0  # quadteam.normalizer.normalize
 JOINTS = ("LF", "RF", "LH", "RH")  # x (HAA, HFE, KFE): the 12 actions, in order
 TEAM_FILE = "team.json"
 WORLD_FILE = "world.json"
@@ -198,7 +198,7 @@ def export(run_dir: Path, out_dir: Path | None = None) -> dict[str, Any]:
     """Writes one ``robot_<i>.onnx`` per robot and ``team.json`` to ``out_dir``
     (default ``run_dir/onnx``); returns the description.  The centralized
     layout is one network for the team: ``team.onnx``, 48 outputs."""
-    from quadteam.ppo.networks import LAYOUT_REGISTRY
+    from quadteam.networks import LAYOUT_REGISTRY
     from quadteam.rundir import POLICY_FILE, load_config, read_policy_arrays
     from quadteam.scene import STANDING_POSE
 

@@ -43,7 +43,7 @@ from quadteam.fileio import atomic_write_text, remove_stray_temporaries
 
 if TYPE_CHECKING:  # annotations only: reading a run's files loads no trainer
     from quadteam.config import ScenarioConfig
-    from quadteam.ppo.train import TrainConfig
+    from quadteam.train_config import TrainConfig
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.jsonl"
@@ -215,7 +215,7 @@ def load_config(run_dir: Path) -> tuple[ScenarioConfig, TrainConfig]:
     """The run's scenario and trainer configs, or one line naming config.json and
     what is wrong with it (missing, not JSON, a table or field that does not fit)."""
     from quadteam.config import ScenarioConfig, from_dict
-    from quadteam.ppo.train import TrainConfig
+    from quadteam.train_config import TrainConfig
 
     path = Path(run_dir) / CONFIG_FILE
     if not path.exists():
@@ -331,7 +331,7 @@ def fit_policy(arrays: dict, template_params: dict, path: Path) -> tuple[dict, A
     """The policy trees of ``arrays`` on ``template_params``'s structure, and the stats."""
     import jax
 
-    from quadteam.ppo.normalizer import RunningStats
+    from quadteam.normalizer import RunningStats
 
     leaves = []
     for p, leaf in jax.tree_util.tree_leaves_with_path(template_params["policy"]):

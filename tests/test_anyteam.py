@@ -18,7 +18,7 @@ import quadteam
 from quadteam import observations, scene, targets
 from quadteam.env import mujoco_data_like
 from quadteam.evaluate import EvalConfig, eval_env
-from quadteam.ppo.networks import LAYOUT_REGISTRY, NetworkConfig, TeamNetworks
+from quadteam.networks import LAYOUT_REGISTRY, NetworkConfig, TeamNetworks
 from quadteam.sweep import SweepConfig
 from train import evaluate as evaluate_cli
 from train import sweep as sweep_cli

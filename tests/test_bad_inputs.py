@@ -14,8 +14,8 @@ import typing
 import pytest
 
 from quadteam.config import ScenarioConfig, load_scenario
-from quadteam.ppo.networks import NetworkConfig
-from quadteam.ppo.train import TrainConfig
+from quadteam.networks import NetworkConfig
+from quadteam.train_config import TrainConfig
 
 # One out-of-range value per field (dotted scenario paths; trainer names).
 OUT_OF_RANGE = {

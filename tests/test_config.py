@@ -69,7 +69,7 @@ def test_ints_still_do_for_floats():
 def test_every_shipped_training_config_builds_its_scenario_and_trainer():
     """train/configs/*.toml: each is read as the CLI reads it, and its scenario
     (with its [env] values) and [train] table make valid configs."""
-    from quadteam.ppo.train import TrainConfig
+    from quadteam.train_config import TrainConfig
     from train import train as train_cli
 
     names = sorted(p.stem for p in train_cli.CONFIG_DIR.glob("*.toml"))

@@ -17,9 +17,9 @@ import pytest
 
 from quadteam.evaluate import EvalConfig, eval_env
 from quadteam.export import export
+from quadteam.networks import make_networks
+from quadteam.normalizer import preprocessor
 from quadteam.ppo import runner
-from quadteam.ppo.normalizer import preprocessor
-from quadteam.ppo.train import make_networks
 from train import export as export_cli
 
 RUN = Path(__file__).resolve().parent.parent / "results" / "straight-S1-startnoise-550"

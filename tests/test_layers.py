@@ -29,10 +29,21 @@ def test_reading_runs_and_plotting_load_no_jax(module):
     assert _loaded_after(module) == []
 
 
-def test_evaluation_loads_no_training_loop_and_no_orbax():
-    loaded = _loaded_after("quadteam.evaluate")
+def test_evaluation_loads_no_module_of_the_trainer_and_no_optax_or_orbax():
+    """evaluate, sweep, compare and the results page read runs and roll their
+    policies out: the networks, the normalizer and TrainConfig live outside
+    quadteam.ppo, so none of them loads the trainer."""
+    code = (
+        "import sys, json; import quadteam.evaluate, quadteam.sweep, quadteam.compare, "
+        "quadteam.results, quadteam.remake\n"
+        "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in ('jax', 'optax', "
+        "'orbax') or m.startswith('quadteam.ppo'))))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-2000:]
+    loaded = json.loads(r.stdout.strip().splitlines()[-1])
     assert "jax" in loaded  # it rolls the policy out under JAX
-    assert not {"orbax", "quadteam.ppo.runner", "quadteam.ppo.checkpoint"} & set(loaded), loaded
+    assert [m for m in loaded if m.split(".")[0] != "jax"] == [], loaded
 
 
 @pytest.mark.parametrize("module", ["quadteam.env", "quadteam.brax_compat"])

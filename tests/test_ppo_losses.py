@@ -8,9 +8,9 @@ from brax.training import types as brax_types
 from brax.training.agents.ppo import losses as brax_losses
 from brax.training.agents.ppo import networks as brax_networks
 
+from quadteam.networks import gaussian_entropy, gaussian_kl, gaussian_log_prob
+from quadteam.normalizer import init_stats, normalize, update_stats
 from quadteam.ppo import losses
-from quadteam.ppo.networks import gaussian_entropy, gaussian_kl, gaussian_log_prob
-from quadteam.ppo.normalizer import init_stats, normalize, update_stats
 from quadteam.ppo.train import clip_grads
 
 T, B = 9, 5

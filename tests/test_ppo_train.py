@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from toy_env import PointTeam
 
+from quadteam.networks import NetworkConfig, TeamNetworks
 from quadteam.ppo import losses
-from quadteam.ppo.networks import NetworkConfig, TeamNetworks
 from quadteam.ppo.train import TrainConfig, make_train
 
 SMALL = TrainConfig(
@@ -56,7 +56,7 @@ def test_decentralized_agents_are_independent():
 
     def loss_of(params, agent):
         mean, std = nets.policy(params, obs)
-        from quadteam.ppo.networks import gaussian_log_prob
+        from quadteam.networks import gaussian_log_prob
 
         lp = gaussian_log_prob(mean, std, action)  # [64, 4]
         x = losses.LossInputs(
@@ -234,7 +234,7 @@ import json, sys
 sys.path.insert(0, "tests")
 import jax
 from toy_env import PointTeam
-from quadteam.ppo.networks import NetworkConfig
+from quadteam.networks import NetworkConfig
 from quadteam.ppo.train import TrainConfig, make_train
 cfg = TrainConfig(num_envs=32, unroll_length=10, num_minibatches=2, num_iterations=1,
                   network=NetworkConfig(hidden=(32, 32)), learning_rate=3e-3)

@@ -34,9 +34,9 @@ from quadteam.env import shared_env
 # Imported with the rest, not when training ends: a run of an hour must not
 # read code edited while it trained (a mixed old and new module failed one).
 from quadteam.evaluate import end_of_run, report
+from quadteam.networks import NetworkConfig
 from quadteam.ppo import runner
 from quadteam.ppo.checkpoint import CheckpointError
-from quadteam.ppo.networks import NetworkConfig
 from quadteam.ppo.train import RESUMABLE, TrainConfig
 from train import restore_interrupts
 

@@ -9,8 +9,6 @@ import jax
 import jax.numpy as jp
 from flax import struct
 
-from quadteam.ppo.networks import TeamNetworks, gaussian_log_prob
-
 
 @struct.dataclass
 class Transition:
@@ -35,26 +33,6 @@ class EpisodeStats:
 
 def init_episode_stats(batch: int) -> EpisodeStats:
     return EpisodeStats(jp.zeros(batch), jp.zeros(batch))
-
-
-def make_policy(
-    nets: TeamNetworks,
-    params: dict,
-    preprocess: Callable[[jax.Array], jax.Array],
-    deterministic: bool = False,
-) -> Callable[[jax.Array, jax.Array], tuple[jax.Array, jax.Array]]:
-    """``policy(obs [..., A, O], key) -> (action [..., A, act], log_prob [..., G])``.
-
-    ``preprocess`` maps raw observations to network inputs (normalization);
-    ``deterministic`` acts with the Gaussian's mean.
-    """
-
-    def policy(obs: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
-        mean, std = nets.policy(params, preprocess(obs))
-        action = mean if deterministic else mean + std * jax.random.normal(key, mean.shape)
-        return action, nets.group(gaussian_log_prob(mean, std, action))
-
-    return policy
 
 
 def rollout(

@@ -29,7 +29,8 @@ where ``G`` is the number of *learners*: ``A`` for decentralized and shared
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -221,6 +222,26 @@ class TeamNetworks:
         return per_agent
 
 
+def make_policy(
+    nets: TeamNetworks,
+    params: dict,
+    preprocess: Callable[[jax.Array], jax.Array],
+    deterministic: bool = False,
+) -> Callable[[jax.Array, jax.Array], tuple[jax.Array, jax.Array]]:
+    """``policy(obs [..., A, O], key) -> (action [..., A, act], log_prob [..., G])``.
+
+    ``preprocess`` maps raw observations to network inputs (normalization);
+    ``deterministic`` acts with the Gaussian's mean.
+    """
+
+    def policy(obs: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        mean, std = nets.policy(params, preprocess(obs))
+        action = mean if deterministic else mean + std * jax.random.normal(key, mean.shape)
+        return action, nets.group(gaussian_log_prob(mean, std, action))
+
+    return policy
+
+
 def gaussian_log_prob(mean: jax.Array, std: jax.Array, x: jax.Array) -> jax.Array:
     """Log density of a diagonal Gaussian, summed over the last axis: ``[..., n]`` -> ``[...]``."""
     z = (x - mean) / std
@@ -237,3 +258,10 @@ def gaussian_kl(mean_p, std_p, mean_q, std_q) -> jax.Array:
     var_p, var_q = std_p**2, std_q**2
     kl = jp.log(std_q / std_p) + (var_p + (mean_p - mean_q) ** 2) / (2 * var_q) - 0.5
     return jp.sum(kl, axis=-1)
+
+
+def make_networks(env: Any, cfg) -> TeamNetworks:
+    """The networks of trainer config ``cfg`` (its ``layout`` and ``network``) for ``env``."""
+    return TeamNetworks(
+        cfg.layout, env.num_agents, env.observation_size, env.action_size, cfg.network
+    )

@@ -32,6 +32,9 @@ class SingleAgentView:
     """brax ``Env`` interface over :class:`TeamEnv`; the team state rides in ``pipeline_state``."""
 
     def __init__(self, env: TeamEnv):
+        if env.config.observation != "paper":  # row 0 must be the whole team's
+            raise ValueError(f"brax's PPO reads observation row 0 for the team: it needs the "
+                             f"paper observation, not {env.config.observation}")  # fmt: skip
         self.env = env
         self.observation_size = env.observation_size
         self.action_size = env.num_agents * env.action_size

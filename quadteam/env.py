@@ -35,41 +35,29 @@ import jax
 import jax.numpy as jp
 import mujoco
 import numpy as np
-from flax import struct
 
 from quadteam import (
-    curriculum,
     observations,
     physics,
-    randomize,
     readings,
     rewards,
     scene,
     spatial,
     targets,
-    terrain,
 )
 from quadteam.config import ScenarioConfig, load_scenario
 from quadteam.mjx_import import mjx
+from quadteam.world import State, TeamWorld
+
+__all__ = ["State", "TeamEnv", "make_env", "shared_env", "mujoco_data_like"]
 
 
-@struct.dataclass
-class State:
-    """One environment's state (MuJoCo Playground's layout)."""
-
-    data: mjx.Data
-    obs: jax.Array  # [A, obs_size]
-    reward: jax.Array  # []
-    done: jax.Array  # [] 1.0 when the step ended the episode
-    metrics: dict[str, jax.Array]
-    info: dict[str, Any]
-
-
-class TeamEnv:
-    """The collaborative-manipulation environment of the paper, on MJX."""
+class TeamEnv(TeamWorld):
+    """The collaborative-manipulation environment of the paper, on either physics
+    (the scene, terrain and physics it steps: :class:`quadteam.world.TeamWorld`)."""
 
     def __init__(self, config: ScenarioConfig):
-        self.config = config
+        super().__init__(config)
         sc = config.scene
         self.num_agents = sc.num_agents
         self.action_size = scene.NUM_JOINTS
@@ -77,50 +65,10 @@ class TeamEnv:
         self.dt = sc.control_dt
         resample = config.command.resample_s
         self._resample_steps = max(1, round(resample / self.dt)) if resample > 0 else 0
-        self._push_steps = max(1, round(config.push.every_s / self.dt))
         self._obs_noise_scale = observations.noise_scales(config.obs_noise)
         self._local_noise_scale = jp.asarray(observations.local_noise_scales(config.obs_noise))
-
-        # Terrain curriculum buffers: heights [L, V, nrow, ncol] in metres, and
-        # the same as MuJoCo heightfield data (normalized by the elevation scale).
-        self.terrain_heights = terrain.level_buffers(
-            config.terrain, sc.grid_shape, sc.terrain_resolution
-        )
-        num_levels, num_variants = self.terrain_heights.shape[:2]
-        self.num_levels = num_levels
-        self.curriculum = curriculum.Curriculum.from_terrain(config.terrain, num_levels)
-        self._heights = jp.asarray(self.terrain_heights)
-        # Flat-only scenarios (straight, curve) stand on a plane: fewer contacts
-        # than a heightfield and no per-environment gather of terrain per step.
-        self.flat = not np.any(self.terrain_heights)
-        self.mj_model, self.index = scene.build_model(sc, flat=self.flat)
-        # Heightfield data of every (level, variant), normalized by the
-        # elevation scale as MuJoCo stores it; None on a plane.
-        self._hfield_data = (
-            None
-            if self.flat
-            else self.terrain_heights.reshape(num_levels, num_variants, -1) / sc.terrain_max_height
-        )
-        # Domain randomization: per-environment model values, drawn at reset.
-        self.randomizer = (
-            randomize.Randomizer(config.randomize, self.mj_model, self.index, sc.num_agents)
-            if config.randomize.on
-            else None
-        )
-        self.physics = physics.make_physics(
-            config.backend, self.mj_model, self._hfield_data, sc.n_substeps, self.randomizer
-        )
-        self.backend = self.physics.name
-        self.terrain_origin = (
-            sc.terrain_center[0] - 0.5 * sc.terrain_size[0],
-            sc.terrain_center[1] - 0.5 * sc.terrain_size[1],
-        )
-
         self._vertices = jp.asarray(sc.vertices)
         self._critical_radii = jp.asarray(sc.critical_radii)
-        self._standing = jp.asarray(scene.STANDING_POSE)
-        self._qpos0 = jp.asarray(scene.standing_qpos(self.mj_model, self.index, sc))
-        self._data0 = self.physics.make_data()
 
     # --- model and terrain --------------------------------------------------
 
@@ -136,41 +84,6 @@ class TeamEnv:
         terrain readings averaged, events counted, the finished episode's
         progress averaged over the episodes that ended."""
         return dict(METRIC_AGGREGATION)
-
-    @property
-    def mjx_model(self) -> mjx.Model:
-        """The MJX model (``mjx`` backend only)."""
-        return self._mjx_physics().mjx_model
-
-    def model_at(self, level: jax.Array, variant: jax.Array) -> mjx.Model:
-        """The MJX model with the heightfield of terrain ``(level, variant)`` (``mjx`` only)."""
-        return self._mjx_physics().model_at(level, variant)
-
-    def _mjx_physics(self) -> physics.MjxPhysics:
-        if not isinstance(self.physics, physics.MjxPhysics):
-            raise ValueError(
-                f"this environment runs on the {self.backend!r} backend; an MJX model "
-                "needs backend='mjx'"
-            )
-        return self.physics
-
-    def use_terrain(self, level: int, variant: int) -> None:
-        """Puts terrain ``(level, variant)`` into ``mj_model`` (for MuJoCo C and rendering)."""
-        if self.flat:
-            return  # a plane: every level of a flat curriculum is the same ground
-        self.mj_model.hfield_data[:] = self._hfield_data[level, variant]
-
-    def heights_at(self, level: jax.Array, variant: jax.Array) -> jax.Array:
-        """``[nrow, ncol]`` terrain heights of ``(level, variant)``."""
-        if self.flat:
-            return self._heights[0, 0]  # a constant: lookups fold away
-        return self._heights[level, variant]
-
-    def terrain_height(self, heights: jax.Array, xy: jax.Array) -> jax.Array:
-        """Height of the terrain ``heights`` under ``xy [..., 2]``."""
-        return terrain.height_at(
-            heights, xy, self.terrain_origin, self.config.scene.terrain_resolution
-        )
 
     def set_level(self, state: State, level: jax.Array) -> State:
         """Moves an environment to terrain ``level`` from its next episode on.
@@ -208,27 +121,7 @@ class TeamEnv:
         if self.randomizer is not None:  # likewise
             rng, key_randomize = jax.random.split(rng)
 
-        # Stand every robot on the terrain under its vertex; the payload rests
-        # level on the highest support.
-        heights = self.heights_at(level, variant)
-        idx = self.index
-        qpos = self._qpos0
-        xy = qpos[idx.root_qpos[:, :2]]
-        ground = self.terrain_height(heights, xy)
-        qpos = qpos.at[idx.root_qpos[:, 2]].add(ground)
-        payload_z = cfg.scene.payload_rest_height + jp.max(ground) + 0.005
-        qpos = qpos.at[idx.payload_qpos[2]].set(payload_z)
-        if noise > 0:
-            jitter = jax.random.uniform(
-                key_noise, idx.joint_qpos.shape, minval=-noise, maxval=noise
-            )
-            qpos = qpos.at[idx.joint_qpos].add(jitter)
-        ctrl = (
-            jp.zeros(self.mj_model.nu)
-            .at[idx.actuators.ravel()]
-            .set(jp.tile(self._standing, self.num_agents))
-        )
-        data = self._data0.replace(qpos=qpos, ctrl=ctrl)
+        data = self._spawn(level, variant, key_noise if noise > 0 else None, noise)
 
         h = cfg.targets.history_length
         info = {
@@ -256,19 +149,6 @@ class TeamEnv:
         c = self.config.command
         lo, hi = np.array([c.forward_speed, c.lateral_speed, c.yaw_rate]).T
         return jax.random.uniform(key, (3,), minval=lo, maxval=hi)
-
-    def _push(self, data, info: dict):
-        """Every ``push.every_s`` seconds: a horizontal velocity kick of the
-        configured speed on the payload and on each robot's base, each in its
-        own random direction (written into ``qvel``, so both backends see it)."""
-        push, idx = self.config.push, self.index
-        rng, key = jax.random.split(info["rng"])
-        due = (info["step"] > 0) & (info["step"] % self._push_steps == 0)
-        angle = jax.random.uniform(key, (self.num_agents + 1,), maxval=2 * jp.pi)
-        kick = jp.stack([jp.cos(angle), jp.sin(angle)], axis=-1) * due  # [A + 1, 2]
-        qvel = data.qvel.at[idx.payload_qvel[:2]].add(push.payload_speed * kick[0])
-        qvel = qvel.at[idx.root_qvel[:, :2]].add(push.robot_speed * kick[1:])
-        return data.replace(qvel=qvel), {**info, "rng": rng}
 
     def _joystick(self, info: dict) -> dict:
         """Every ``resample_s`` seconds a new command (from the next step on),
@@ -331,21 +211,7 @@ class TeamEnv:
         info["truncation"] = truncated
 
         obs = self._observation(kin, info, tgt)
-        weights = cfg.weights.as_dict()
-        metrics = {f"reward/{n}": weights[n] * terms[n] for n in rewards.TERM_NAMES}
-        metrics.update({f"event/{n}": v for n, v in events.items()})
-        forward = spatial.to_local(spatial.quat_to_mat(kin.payload_quat), kin.payload_vel)[0]
-        metrics.update(
-            {
-                "payload/forward_speed": forward,
-                "payload/yaw_rate": yaw_rate,
-                # Progress of the episode so far; read where done = 1 it is the
-                # finished episode's (the adaptive curriculum's measure).
-                "episode/distance": jp.linalg.norm(kin.payload_pos[:2]),
-                "episode/commanded_distance": commanded_distance,
-                "terrain/level": info["level"].astype(jp.float32),
-            }
-        )
+        metrics = _step_metrics(cfg, terms, events, kin, info, commanded_distance)
         # A non-finite simulation ends the episode with no reward and no
         # non-finite number leaking into the learner.
         reward = jp.where(finite, reward, 0.0)
@@ -398,49 +264,7 @@ class TeamEnv:
             state.metrics["episode/commanded_distance"],
         )
 
-    # --- checkpoints --------------------------------------------------------
-
-    def state_to_checkpoint(self, state: State) -> dict:
-        """The part of a (batched) state a checkpoint must hold to continue exactly.
-
-        Of ``mjx.Data`` only what the next ``mjx.step`` reads before
-        recomputing the rest: positions, velocities, controls, the solver's
-        warm start and time.  A few kilobytes per environment instead of the
-        whole constraint workspace.
-        """
-        d = state.data
-        data = {k: getattr(d, k) for k in physics.CARRIED if getattr(d, k).size}
-        return {
-            "data": data,
-            **{k: getattr(state, k) for k in ("obs", "reward", "done")},
-            "metrics": state.metrics,
-            "info": state.info,
-        }
-
-    def state_from_checkpoint(self, tree: dict) -> State:
-        """Inverse of :meth:`state_to_checkpoint` (batched or not)."""
-        carried = tree["data"]  # empty fields (act, for a model without it) left out
-        batch_shape = carried["qpos"].shape[:-1]
-
-        def fill(**fields):
-            return self._data0.replace(**fields)
-
-        for _ in batch_shape:
-            fill = jax.vmap(fill)
-        # Built under jit, like a step's output: eager broadcasts of the
-        # device-committed template are committed arrays, and jit keys its
-        # cache on that, so the first step after a restore would compile the
-        # step a second time (a minute or more under MJX on a CPU).
-        rest = {k: tree[k] for k in ("obs", "reward", "done", "metrics", "info")}
-        data, rest = jax.jit(lambda c, r: (fill(**c), r))(carried, rest)
-        return State(data, rest["obs"], rest["reward"], rest["done"], rest["metrics"], rest["info"])
-
     # --- what the step reads ------------------------------------------------
-
-    def _read(self, data, info: dict, fresh: bool = False) -> readings.Readings:
-        """The physics state as the targets, rewards and observations see it."""
-        heights = self.heights_at(info["level"], info["variant"])
-        return readings.read(self.index, data, heights, self.terrain_height, fresh)
 
     def _targets(self, kin: readings.Readings, info: dict) -> dict[str, jax.Array]:
         return targets.team_targets(
@@ -448,24 +272,8 @@ class TeamEnv:
         )
 
     def _reward_terms(self, kin: readings.Readings, info: dict, tgt: dict):
-        inputs = rewards.RewardInputs(
-            vertex_target=tgt["vertex"],
-            agent_xy=kin.agent_pos[:, :2],
-            velocity_target=tgt["velocity"],
-            agent_velocity=kin.agent_vel[:, :2],
-            payload_yaw=kin.payload_euler[2],
-            agent_yaw=kin.agent_euler[:, 2],
-            yaw_rate_target=info["command"][2],
-            yaw_rate_history=info["yaw_rate_history"],
-            yaw_error_history=info["yaw_error_history"],
-            height_target=tgt["height"],
-            agent_height=kin.agent_pos[:, 2],
-            joint_torque=kin.joint_torque,
-            foot_height=kin.foot_pos[..., 2],
-            foot_terrain_height=kin.foot_terrain,
-            foot_velocity=kin.foot_vel,
-            foot_contact=kin.foot_contact,
-            agent_pitch=kin.agent_euler[:, 1],
+        inputs = rewards.RewardInputs.of_step(
+            kin, tgt, info["command"][2], info["yaw_rate_history"], info["yaw_error_history"]
         )
         cfg = self.config
         return rewards.reward_terms(inputs, cfg.weights, cfg.sharpness, cfg.reward_aggregation)
@@ -532,6 +340,27 @@ METRIC_AGGREGATION = {
     for name in METRIC_NAMES
 }  # fmt: skip
 """How the trainer aggregates each metric over an iteration (:mod:`quadteam.contract`)."""
+
+
+def _step_metrics(cfg, terms: dict, events: dict, kin, info: dict, commanded_distance) -> dict:
+    """``state.metrics`` of a step: the weighted reward terms, the events and
+    the progress readings of :data:`PROGRESS`."""
+    weights = cfg.weights.as_dict()
+    metrics = {f"reward/{n}": weights[n] * terms[n] for n in rewards.TERM_NAMES}
+    metrics.update({f"event/{n}": v for n, v in events.items()})
+    forward = spatial.to_local(spatial.quat_to_mat(kin.payload_quat), kin.payload_vel)[0]
+    metrics.update(
+        {
+            "payload/forward_speed": forward,
+            "payload/yaw_rate": kin.payload_angvel[2],
+            # Progress of the episode so far; read where done = 1 it is the
+            # finished episode's (the adaptive curriculum's measure).
+            "episode/distance": jp.linalg.norm(kin.payload_pos[:2]),
+            "episode/commanded_distance": commanded_distance,
+            "terrain/level": info["level"].astype(jp.float32),
+        }
+    )
+    return metrics
 
 
 def _check_metric_names(metrics: dict) -> None:

@@ -143,6 +143,12 @@ def eval_env(run_dir: Path, ec: EvalConfig) -> TeamEnv:
     """The world the run trained in (its ``config.json``), changed only where
     ``ec`` names a value, at one fixed command.  Another ``ec.scenario`` than
     the run's starts from that scenario's file, with the run's team."""
+    return shared_env(eval_scenario(run_dir, ec))
+
+
+def eval_scenario(run_dir: Path, ec: EvalConfig):
+    """:func:`eval_env`'s :class:`ScenarioConfig`, checked (the team the policy can
+    drive, the payload's layout, every field's range), no environment built."""
     trained, train_cfg = rundir.load_config(run_dir)
     own = ec.scenario is None or ec.scenario == trained.name
     base = trained if own else load_scenario(ec.scenario)
@@ -181,7 +187,7 @@ def eval_env(run_dir: Path, ec: EvalConfig) -> TeamEnv:
         overrides["randomize.ground_friction"] = (ec.ground_friction, ec.ground_friction)
     if ec.payload_com_offset:
         overrides["randomize.payload_com_offset"] = (ec.payload_com_offset,) * 2
-    return shared_env(override_scenario(base, **overrides))
+    return override_scenario(base, **overrides)
 
 
 def check_team_size(run_dir: Path, trained, train_cfg, num_agents: int | None) -> None:

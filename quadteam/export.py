@@ -141,7 +141,9 @@ _UNITS = {"h": "m", "theta": "rad", "q": "rad", "qd": "rad/s", "v": "m/s", "omeg
 
 
 def _unit(name: str) -> str:
-    return _UNITS.get(name, _UNITS.get(name.split("_")[-1], ""))
+    for prefix in ("prev_", "next_", "payload_"):  # the local view's neighbour and payload fields
+        name = name.removeprefix(prefix)
+    return _UNITS.get(name, "")
 
 
 def _observation_blocks(scenario) -> tuple[list[dict], str]:

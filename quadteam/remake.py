@@ -41,7 +41,14 @@ YAW_TOLERANCE = 0.02
 FALLS_SIGNIFICANCE = 0.05
 """Two fall counts differ when Fisher's exact test gives a p-value below this."""
 
-_GRID_KEYS = ("masses", "speeds", "yaw_rates", "name")  # SweepConfig's own
+_GRID_KEYS = (
+    "masses",
+    "speeds",
+    "yaw_rates",
+    "num_agents",
+    "mass_per_robot",
+    "name",
+)  # SweepConfig's
 _ROLLOUT_KEYS = ("level", "episodes", "seed", "backend")  # each cell's EvalConfig
 
 
@@ -87,6 +94,8 @@ def load_headlines(path: Path = HEADLINES) -> list[Headline]:
         for k in ("masses", "speeds", "yaw_rates"):
             if k in grid:
                 grid[k] = tuple(float(x) for x in grid[k])
+        if "num_agents" in grid:
+            grid["num_agents"] = tuple(int(x) for x in grid["num_agents"])
         try:
             grid["rollout"] = EvalConfig(**{k: entry[k] for k in _ROLLOUT_KEYS if k in entry})
             SweepConfig(**grid)

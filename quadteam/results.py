@@ -165,6 +165,7 @@ def plot_sweep(run_dir: Path, name: str = "sweep", out: Path | None = None) -> P
     turning = any(r["yaw_rate"] != 0 for r in rows)
     fig, axes = plt.subplots(1, 2 if turning else 1, figsize=(12 if turning else 7, 3.8))
     axes = np.atleast_1d(axes)
+    teams = len({r.get("num_agents", 4) for r in rows}) > 1
     for r in rows:
         if not (run_dir / "eval" / r["trajectory"]).exists():
             continue  # a committed run keeps the table, not every trajectory
@@ -179,6 +180,8 @@ def plot_sweep(run_dir: Path, name: str = "sweep", out: Path | None = None) -> P
                 for k in ("forward_speed", "yaw_rate")
             }
         label = f"{r['payload_mass']:g} kg, {r['forward_speed']:g} m/s"
+        if teams:
+            label = f"{r.get('num_agents', 4)} robots, {label}"
         if turning:
             label += f", {r['yaw_rate']:g} rad/s"
         for ax, key in zip(axes, ("forward_speed", "yaw_rate"), strict=False):
@@ -200,7 +203,7 @@ def plot_sweep(run_dir: Path, name: str = "sweep", out: Path | None = None) -> P
 
 # The columns the notebook prints of each sweep row.
 SWEEP_SUMMARY = (
-    "payload_mass", "forward_speed", "yaw_rate", "falls", "mean_forward_speed",
+    "num_agents", "payload_mass", "forward_speed", "yaw_rate", "falls", "mean_forward_speed",
     "speed_settling_time", "speed_rms_error", "speed_std", "joint_jerk",
 )  # fmt: skip
 

@@ -225,6 +225,30 @@ class RewardInputs(NamedTuple):
     foot_contact: jp.ndarray
     agent_pitch: jp.ndarray
 
+    @classmethod
+    def of_step(cls, kin, tgt: dict, yaw_rate_target, yaw_rate_history, yaw_error_history):
+        """The inputs of one step from its :class:`quadteam.readings.Readings`
+        ``kin`` and tracking targets ``tgt`` (:func:`quadteam.targets.team_targets`)."""
+        return cls(
+            vertex_target=tgt["vertex"],
+            agent_xy=kin.agent_pos[:, :2],
+            velocity_target=tgt["velocity"],
+            agent_velocity=kin.agent_vel[:, :2],
+            payload_yaw=kin.payload_euler[2],
+            agent_yaw=kin.agent_euler[:, 2],
+            yaw_rate_target=yaw_rate_target,
+            yaw_rate_history=yaw_rate_history,
+            yaw_error_history=yaw_error_history,
+            height_target=tgt["height"],
+            agent_height=kin.agent_pos[:, 2],
+            joint_torque=kin.joint_torque,
+            foot_height=kin.foot_pos[..., 2],
+            foot_terrain_height=kin.foot_terrain,
+            foot_velocity=kin.foot_vel,
+            foot_contact=kin.foot_contact,
+            agent_pitch=kin.agent_euler[:, 1],
+        )
+
 
 @dataclasses.dataclass(frozen=True)
 class Term:

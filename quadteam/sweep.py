@@ -17,7 +17,7 @@ import itertools
 import json
 from pathlib import Path
 
-from quadteam.evaluate import EvalConfig, evaluate, speed_text, writable_dir
+from quadteam.evaluate import EvalConfig, eval_scenario, evaluate, speed_text, writable_dir
 from quadteam.fileio import atomic_write_text
 
 COLUMNS = (
@@ -43,8 +43,8 @@ class SweepConfig:
     ``train.sweep`` alike).
     """
 
-    masses: tuple[float, ...] = (8.0,)
-    """Payload masses (kg)."""
+    masses: tuple[float, ...] | None = None
+    """Payload masses (kg); None: 8 (the paper's), or ``mass_per_robot``'s."""
     speeds: tuple[float | None, ...] = (None,)
     """Commanded forward speeds (m/s); None: the middle of the run's range."""
     yaw_rates: tuple[float | None, ...] = (None,)
@@ -61,17 +61,19 @@ class SweepConfig:
     """File stem of the table under ``run_dir/sweep/``."""
 
     def __post_init__(self):
-        for field in ("masses", "speeds", "yaw_rates", "num_agents"):
-            if not getattr(self, field):
-                raise ValueError(f"{field} needs at least one value")
-        if any(m is None or not m > 0 for m in self.masses):
-            raise ValueError(f"masses={self.masses} must all be positive")
         if self.mass_per_robot is not None:
             if not self.mass_per_robot > 0:
                 raise ValueError(f"mass_per_robot={self.mass_per_robot} must be positive")
-            if self.masses != (8.0,) or None in self.num_agents:
+            if self.masses is not None or None in self.num_agents:
                 raise ValueError("mass_per_robot sets each cell's mass from its team size: give "
                                  "num_agents for every cell and no masses")  # fmt: skip
+        elif self.masses is None:
+            object.__setattr__(self, "masses", (8.0,))
+        for field in ("speeds", "yaw_rates", "num_agents") + (("masses",) if self.masses else ()):
+            if not getattr(self, field):
+                raise ValueError(f"{field} needs at least one value")
+        if self.masses is not None and any(m is None or not m > 0 for m in self.masses):
+            raise ValueError(f"masses={self.masses} must all be positive")
         if self.rollout.num_agents is not None:
             raise ValueError("rollout.num_agents is the grid's to set (num_agents)")
         if not self.name or "/" in self.name or "\\" in self.name or self.name.startswith("."):
@@ -88,8 +90,8 @@ class SweepConfig:
         """One evaluation per (team size, mass, speed, yaw rate) of the grid, in order;
         each is checked as it is made, before the first is evaluated."""
         cells = []
-        for n, m, v, w in itertools.product(self.num_agents, self.masses, self.speeds,
-                                            self.yaw_rates):  # fmt: skip
+        masses = (None,) if self.mass_per_robot is not None else self.masses
+        for n, m, v, w in itertools.product(self.num_agents, masses, self.speeds, self.yaw_rates):
             if self.mass_per_robot is not None:
                 m = round(self.mass_per_robot * n, 6)
             cells.append(dataclasses.replace(self.rollout, payload_mass=m, forward_speed=v,
@@ -135,7 +137,9 @@ def sweep(run_dir: Path, sc: SweepConfig, progress=print, out: Path | None = Non
     run_dir = Path(run_dir)
     out = Path(out) if out is not None else run_dir
     writable_dir(out / "sweep")
-    configs = sc.cells()  # every cell checked before the first is evaluated
+    configs = sc.cells()
+    for ec in configs:  # every cell's world checked before the first is evaluated
+        eval_scenario(run_dir, ec)
     rows = []
     for i, ec in enumerate(configs, 1):
         summary = evaluate(run_dir, ec, video=False, out_dir=out / "eval")

@@ -6,6 +6,7 @@ then drives teams of three and six, evaluated and exported, with no shape
 error.  What would tie a policy to one N is refused in one line.
 """
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -172,6 +173,9 @@ def test_a_policy_trained_with_four_robots_carries_with_three_and_six(run, capsy
 def test_a_sweep_over_team_sizes_is_checked_before_it_starts(run):
     with pytest.raises(ValueError, match="give num_agents for every cell"):
         SweepConfig(mass_per_robot=2.0)
+    with pytest.raises(ValueError, match="give num_agents for every cell and no masses"):
+        SweepConfig(masses=(8.0,), mass_per_robot=2.0, num_agents=(3,))
+    assert SweepConfig().masses == (8.0,)
     with pytest.raises(ValueError, match="rollout.num_agents is the grid's to set"):
         SweepConfig(rollout=EvalConfig(num_agents=3))
     with pytest.raises(SystemExit, match="--mass-per-robot and --masses each set the payload"):
@@ -226,3 +230,38 @@ def test_a_payload_too_small_for_the_team_is_one_line(run, tmp_path):
         evaluate_cli.main([str(run), "--num-agents", "8", "--payload-size", "2", "2",
                            "--episodes", "1", "--no-video", "--out", str(tmp_path)])  # fmt: skip
     assert scene.MIN_ROBOT_SPACING == 0.8
+
+
+def test_a_sweep_refuses_a_team_it_cannot_drive_before_its_first_cell(tmp_path):
+    with pytest.raises(SystemExit, match="error: num_agents=6: .*fix its size"):
+        sweep_cli.main([str(PAPER_RUN), "--num-agents", "4", "6", "--episodes", "1",
+                        "--out", str(tmp_path)])  # fmt: skip
+    assert not (tmp_path / "eval").exists() or not any((tmp_path / "eval").iterdir())
+
+
+def test_a_policy_for_any_team_fine_tunes_at_another_size(run):
+    """--init-from keeps the team's size fixed for every layout but the one
+    whose policy does not count the robots."""
+    from quadteam.ppo import runner
+    from quadteam.ppo.train import make_train
+
+    scenario, cfg = runner.load_config(run)
+    warm = runner.WarmStart.of(run)
+    six = quadteam.make_env(dataclasses.replace(
+        scenario, scene=dataclasses.replace(scenario.scene, num_agents=6)))  # fmt: skip
+    warm.check(six, cfg, make_train(six, cfg))  # no refusal: shapes and meaning fit
+    paper = dataclasses.replace(scenario, observation="paper")
+    paper_env = quadteam.make_env(paper)
+    with pytest.raises(runner.WarmStartMismatch):
+        warm.check(paper_env, cfg, make_train(paper_env, cfg))
+
+
+def test_one_network_for_the_team_cannot_read_one_robots_view(tmp_path):
+    with pytest.raises(SystemExit, match="layout=centralized reads one observation row for the "
+                                         "whole team"):  # fmt: skip
+        train_cli.main([*TINY, "--layout", "centralized", "--run-dir", str(tmp_path / "c")])
+    assert not (tmp_path / "c" / "config.json").exists()
+    from quadteam.brax_compat import SingleAgentView
+
+    with pytest.raises(ValueError, match="brax's PPO reads observation row 0 for the team"):
+        SingleAgentView(quadteam.make_env("straight", backend="mujoco", observation="local"))

@@ -68,13 +68,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> list[dict]:
     args = build_parser().parse_args(argv)
     args.masses_given = args.masses is not None
-    args.masses = args.masses or [8.0]
     restore_interrupts()
     try:
         if args.mass_per_robot is not None and args.masses_given:
             raise ValueError("--mass-per-robot and --masses each set the payload: give one")
         sc = SweepConfig(
-            masses=tuple(args.masses) if args.masses_given else (8.0,),
+            masses=tuple(args.masses) if args.masses_given else None,
             num_agents=tuple(args.num_agents) if args.num_agents else (None,),
             mass_per_robot=args.mass_per_robot,
             speeds=tuple(args.speeds) if args.speeds else (None,),

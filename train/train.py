@@ -421,6 +421,7 @@ def main(argv: list[str] | None = None) -> dict:
         # Recorded resolved in config.json: the run says which physics trained it.
         env_overrides["backend"] = physics.resolve_backend(backend or "auto")
         env = shared_env(load_scenario(scenario, **env_overrides))
+        runner.check_layout_reads(env.config.observation, train_cfg.layout)
         init = None
         init_from = args.init_from or file_cfg.get("init_from")  # the config's: a chain
         if init_from is not None:

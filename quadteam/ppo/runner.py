@@ -31,6 +31,7 @@ from tqdm.auto import tqdm
 
 from quadteam.env import TeamEnv
 from quadteam.fileio import atomic_savez_compressed, atomic_write_text
+from quadteam.networks import LAYOUT_REGISTRY
 from quadteam.ppo import checkpoint
 from quadteam.ppo.train import (
     TrainConfig,
@@ -89,8 +90,11 @@ class RunFinished(Exception):
 _SAME_MEANING = {
     "train.normalize_observations": ("train", "normalize_observations"),
     "action_scale": ("scenario", "action_scale"),
+    "observation": ("scenario", "observation"),
     "scene.num_agents": ("scenario", "scene", "num_agents"),
 }
+# Of these, what a policy for any team may change: its team's size.
+_ANY_TEAM_MAY_CHANGE = ("scene.num_agents",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,7 +194,10 @@ class WarmStart:
         if not isinstance(self.source_config, dict):
             return  # a bare file: only the shapes can be checked
         new = {"train": dataclasses.asdict(cfg), "scenario": dataclasses.asdict(env.config)}
+        any_team = trainer.nets.layout.any_team and env.config.observation == "local"
         for name, keys in _SAME_MEANING.items():
+            if any_team and name in _ANY_TEAM_MAY_CHANGE:
+                continue
             old, now = self.source_config, new
             for k in keys:
                 old = old.get(k) if isinstance(old, dict) else None
@@ -554,6 +561,17 @@ def compile_iteration(trainer, template, env):
     return compiled
 
 
+def check_layout_reads(observation: str, layout: str) -> None:
+    """A ValueError for a layout whose network cannot act on ``observation``:
+    the centralized network reads row 0, under ``local`` robot 0's own view."""
+    if LAYOUT_REGISTRY[layout].joint and observation == "local":
+        raise ValueError(
+            f"layout={layout} reads one observation row for the whole team, and under "
+            "observation=local a row is one robot's own view: use the paper observation, or "
+            "a per-robot layout (pooled for any team size)"
+        )
+
+
 def _train(
     env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from, notes=(), run_info=None
 ) -> dict[str, Any]:
@@ -564,6 +582,7 @@ def _train(
         )
     if resume:  # refused (damaged metrics, no checkpoint) before config.json is rewritten
         check_resume(run_dir, cfg, check_lock=False)  # train() holds the lock
+    check_layout_reads(env.config.observation, cfg.layout)
     trainer = make_train(env, cfg)
     if init_from is not None:  # before anything is written: a refusal leaves nothing
         init_from.check(env, cfg, trainer)

@@ -39,11 +39,13 @@ PROTECT = ["policy.npz", "metrics.jsonl", "config.json", "checkpoints"]
 CASES = []
 
 
-def case(name, cli, args, expected, setup=None, protect=(), sigint=None):
+def case(name, cli, args, expected, setup=None, protect=(), sigint=None, refused_only=False):
     """expected: 'error' (should be refused), 'ok' (should succeed) or
-    'either' (a clear refusal or a success both acceptable)."""
+    'either' (a clear refusal or a success both acceptable).  refused_only:
+    ``protect`` holds only when the case is refused (a resume that succeeds
+    to more iterations rewrites config.json's num_iterations, as it says)."""
     CASES.append(dict(name=name, cli=cli, args=args, expected=expected, setup=setup,
-                      protect=list(protect), sigint=sigint))
+                      protect=list(protect), sigint=sigint, refused_only=refused_only))
 
 
 def sh(*cmd):
@@ -147,7 +149,7 @@ def build():
         # rebuilding metrics is as acceptable as a clear refusal
         n = f"resume_{kind}"
         case(n, "train", TINY_R[:-4] + ["--num_iterations", "4"], "error" if kind == "ckpt_missing" else "either",
-             (lambda n=n, dmg=dmg: ["--resume", str(copy(n, dmg))]), ["config.json"])
+             (lambda n=n, dmg=dmg: ["--resume", str(copy(n, dmg))]), ["config.json"], refused_only=True)
     # evaluate/export on a run whose checkpoints or metrics are gone: policy.npz suffices
     for cli, extra in [("evaluate", EV + ["--no-video"]), ("export", [])]:
         n = f"{cli}_no_checkpoints_metrics"
@@ -284,6 +286,8 @@ def run_case(c, timeout):
         p.kill(); out, err = p.communicate(); rc = None
     text = (out or "") + (err or "")
     lost = [f for f, h in before.items() if digest(rundir / f) != h]
+    if c["refused_only"] and rc == 0:
+        lost = []
     if c["sigint"] and rc is not None:   # the interrupted run must stay resumable
         d = S / "cases/sigint"
         try:

@@ -136,37 +136,24 @@ def test_the_pooled_layout_is_one_parameter_set_for_every_team():
 
 
 def test_a_policy_trained_with_four_robots_carries_with_three_and_six(run, capsys):
-    """A sweep over team sizes, each carrying 2 kg a robot (the paper's 8 kg
-    for four), and a team of three under a smaller payload: one policy file."""
+    """A sweep over team sizes under a smaller payload, each team carrying
+    2 kg a robot (the paper's 8 kg for four): one policy file."""
     config = json.loads((run / "config.json").read_text())
     assert config["scenario"]["observation"] == "local" and config["train"]["layout"] == "pooled"
     with np.load(run / "policy.npz") as f:
         assert f["normalizer/mean"].shape == (72,)
     rows = sweep_cli.main([str(run), "--num-agents", "3", "6", "--mass-per-robot", "2",
-                           "--episodes", "1", "--out", str(run / "teams")])  # fmt: skip
+                           "--payload-size", "3", "3", "--episodes", "1",
+                           "--out", str(run / "teams")])  # fmt: skip
     assert [(r["num_agents"], r["payload_mass"]) for r in rows] == [(3, 6.0), (6, 12.0)]
     assert "[2/2] 6 robots, 12 kg" in capsys.readouterr().out
     six = json.loads((run / "teams" / "eval" / rows[1]["trajectory"]).with_suffix(".json")
                      .read_text())  # fmt: skip
     assert six["num_agents"] == 6 and six["trained_num_agents"] == 4
-    assert "a team of 6, trained with 4" in six["outside_training"] and "_a6_" in six["trajectory"]
-    three = evaluate_cli.main(
-        [
-            str(run),
-            "--num-agents",
-            "3",
-            "--payload-size",
-            "3",
-            "3",
-            "--episodes",
-            "1",
-            "--no-video",
-            "--out",
-            str(run / "e3"),
-        ]
-    )
-    assert three["payload_size"] == [3.0, 3.0] and "_a3_P3x3_" in three["trajectory"]
-    assert (run / "e3" / three["trajectory"]).is_file()
+    assert six["payload_size"] == [3.0, 3.0] and "_a6_P3x3_" in six["trajectory"]
+    assert {"a team of 6, trained with 4",
+            "a 3 x 3 m payload, trained with 4 x 4 m"} <= set(six["outside_training"])  # fmt: skip
+    assert (run / "teams" / "eval" / rows[0]["trajectory"]).is_file()
     assert eval_env(run, EvalConfig(num_agents=3)).config.scene.payload_size == (4.0, 4.0, 0.2)
 
 

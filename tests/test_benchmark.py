@@ -5,11 +5,23 @@ import pytest
 from quadteam import benchmark
 
 
-def test_measure_env_reports_compile_and_throughput(flat):
-    r = benchmark.measure_env(flat.env, batch=2, steps=3, repeats=1)
+# measure_env's code is one for both backends (its split of the time is MuJoCo
+# C's alone, and empty under MJX: below); under MJX it would cost one more
+# compile of the env step (~30 s of a 2-core machine), which test_runner's
+# MJX runs already scan.  measure_physics has a branch of its own per backend.
+def test_measure_env_reports_compile_and_throughput(flat_c):
+    r = benchmark.measure_env(flat_c.env, batch=2, steps=3, repeats=1)
     assert r["finite"]
     assert r["compile_step_scan_s"] > 0 and r["env_steps_per_s"] > 0
     assert r["physics_steps_per_s"] == pytest.approx(4 * r["env_steps_per_s"])
+
+
+def test_the_time_split_is_mujoco_cs_alone(flat_c):
+    clock = benchmark._physics_clock(flat_c.env)
+    assert set(benchmark._time_split(flat_c.env, clock, 1.0)) >= {"physics_s", "jax_s"}
+    mjx_like = type("MjxLike", (), {"backend": "mjx", "physics": object()})()
+    assert benchmark._physics_clock(mjx_like) == {"seconds": 0.0, "pool_seconds": 0.0}
+    assert benchmark._time_split(mjx_like, {}, 1.0) == {}
 
 
 def test_measure_physics_reports_the_limit(flat):

@@ -333,12 +333,17 @@ def test_the_compile_key_clears_only_what_the_iteration_never_reads():
 
     reference = program(base)
     changed = {"seed": 7, "checkpoint_every": 3, "keep_checkpoints": 9, "log_every": 5,
-               "random_initial_step": False, "num_iterations": 40}  # fmt: skip
-    assert set(changed) == {*_HOST_ONLY_FIELDS, "num_iterations"}
+               "random_initial_step": False, "num_iterations": 40,
+               "learning_rate": 1e-3}  # fmt: skip
+    assert set(changed) == {*_HOST_ONLY_FIELDS, "num_iterations", "learning_rate"}
     for field, value in changed.items():
         cfg = dataclasses.replace(base, **{field: value})
         assert iteration_key(cfg) == iteration_key(base), field
         assert program(cfg) == reference, field
+    # The rate is optimizer state under the adaptive schedule too.
+    adaptive = dataclasses.replace(base, learning_rate_schedule="adaptive")
+    reference = program(adaptive)
+    assert program(dataclasses.replace(adaptive, learning_rate=1e-3)) == reference
     annealed = dataclasses.replace(base, std_anneal_to=0.1, num_iterations=10)
     longer = dataclasses.replace(annealed, num_iterations=40)
     assert iteration_key(longer) != iteration_key(annealed)

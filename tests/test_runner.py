@@ -28,6 +28,9 @@ ARGS = [
     "--num_envs", "4", "--unroll_length", "5", "--num_minibatches", "2",
     "--checkpoint_every", "2", "--curriculum_every", "1", "--hidden", "32,32",
     "--no-progress", "--final-eval", "0", "--std_anneal_to", "0",
+    # A fixed rate: the fine-tuning test's rate of 1e-12 then shares these
+    # runs' compiled iteration (the rate is optimizer state, not program).
+    "--learning_rate_schedule", "fixed",
 ]  # fmt: skip
 
 

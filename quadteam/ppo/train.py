@@ -153,6 +153,9 @@ def iteration_key(cfg: TrainConfig) -> TrainConfig:
     environment.  ``num_iterations`` enters it only through the noise
     schedule (:func:`std_ceiling`)."""
     cleared = {f: getattr(TrainConfig, f) for f in _HOST_ONLY_FIELDS}
+    # The rate's value is the optimizer state's (inject_hyperparams), set at
+    # init; the program reads it from there under either schedule.
+    cleared["learning_rate"] = TrainConfig.learning_rate
     if cfg.std_anneal_to <= 0:
         cleared["num_iterations"] = TrainConfig.num_iterations
     return dataclasses.replace(cfg, **cleared)

@@ -35,6 +35,7 @@ BACKS = {
     "fig8-polished": "row 4: decentralized against centralized (Fig. 8)",
     "terrain-finetuned-long-resumed": "row 5: rough terrain (Fig. 6); also the world test",
     "joystick-S0": "row 6: one policy for a joystick of speeds and turns (beyond the paper)",
+    "recipe-robust-S0": "row 7: make train CONFIG=robust, randomized worlds (beyond the paper)",
     "seeds-straight.png": "lab log 2b: learning curves of the three straight seeds",
     "headlines.toml": "make results: the evaluations it makes again and checks",
 }

@@ -3,7 +3,8 @@
 ``reset(key) -> State`` and ``step(state, action) -> State`` for one
 environment; ``jax.vmap`` them for a batch (every environment keeps its own
 terrain level, command and key in ``state.info``).  ``action`` is
-``[num_agents, 12]``; ``state.obs`` is ``[num_agents, 196]``; ``state.reward``
+``[num_agents, 12]``; ``state.obs`` is ``[num_agents, 196]`` (72 a robot for any
+team under ``observation = "local"``); ``state.reward``
 is the team's one shared scalar.
 
 Each control step (100 Hz) sets the position actuators' targets, lets the

@@ -77,7 +77,10 @@ def test_a_full_disk_stops_training_in_one_line_keeping_the_policy(tmp_path):
 
 
 def test_a_resume_on_a_full_disk_is_one_line_and_changes_nothing(finished, tmp_path):
-    with _tmpfs(tmp_path / "small", "2m") as disk:
+    # Room for the copied run with some to spare (1.8 MB in 60-66 files, as many
+    # as orbax wrote, each a page or more): the filler then takes the rest.  At
+    # 2 MB the copy alone filled the disk once, and the filler's open failed.
+    with _tmpfs(tmp_path / "small", "4m") as disk:
         run_dir = disk / "run"
         shutil.copytree(finished, run_dir)
         before = (run_dir / "config.json").read_text()

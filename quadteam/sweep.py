@@ -69,7 +69,8 @@ class SweepConfig:
                                  "num_agents for every cell and no masses")  # fmt: skip
         elif self.masses is None:
             object.__setattr__(self, "masses", (8.0,))
-        for field in ("speeds", "yaw_rates", "num_agents") + (("masses",) if self.masses else ()):
+        masses = ("masses",) if self.masses is not None else ()  # None: mass_per_robot's
+        for field in ("speeds", "yaw_rates", "num_agents", *masses):
             if not getattr(self, field):
                 raise ValueError(f"{field} needs at least one value")
         if self.masses is not None and any(m is None or not m > 0 for m in self.masses):

@@ -163,6 +163,8 @@ def test_a_sweep_over_team_sizes_is_checked_before_it_starts(run):
     with pytest.raises(ValueError, match="give num_agents for every cell and no masses"):
         SweepConfig(masses=(8.0,), mass_per_robot=2.0, num_agents=(3,))
     assert SweepConfig().masses == (8.0,)
+    with pytest.raises(ValueError, match="masses needs at least one value"):
+        SweepConfig(masses=())
     with pytest.raises(ValueError, match="rollout.num_agents is the grid's to set"):
         SweepConfig(rollout=EvalConfig(num_agents=3))
     with pytest.raises(SystemExit, match="--mass-per-robot and --masses each set the payload"):

@@ -133,7 +133,7 @@ class EvalConfig:
             value = getattr(self, name, None)  # EvalConfig has no lateral_speed
             if value is not None and not -limit <= value <= limit:
                 raise ValueError(f"{name}={value} must lie within +-{limit} {unit}")
-        physics.resolve_backend(self.backend)  # a ValueError naming an unknown one
+        physics.check_backend(self.backend)
         lo, hi = self.window
         if not 0 <= lo < hi:
             raise ValueError(f"window={self.window} needs 0 <= start < end")

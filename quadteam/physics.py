@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import copy
 import os
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -52,10 +53,16 @@ _UNSTABLE = (
 )
 
 
-def resolve_backend(name: str) -> str:
-    """``mjx`` or ``mujoco`` for a backend name (``auto`` decided by JAX's platform)."""
+def check_backend(name: str) -> None:
+    """A ValueError naming an unknown backend (JAX is not started: ``auto``
+    is not resolved, so this may run at import time)."""
     if name not in BACKENDS:
         raise ValueError(f"backend={name!r} is unknown; choose one of {', '.join(BACKENDS)}")
+
+
+def resolve_backend(name: str) -> str:
+    """``mjx`` or ``mujoco`` for a backend name (``auto`` decided by JAX's platform)."""
+    check_backend(name)
     if name == "auto":
         return "mujoco" if jax.default_backend() == "cpu" else "mjx"
     return name
@@ -135,6 +142,11 @@ class MujocoPhysics:
     ``n_substeps`` times and writes the result back.  ``timing`` accumulates
     the seconds spent in the callback (``seconds``) and, of them, on the pool
     (``pool_seconds``; the rest is copying arrays in and out).
+
+    With the batch split over several devices of one process, XLA calls back
+    once per device, from several threads at a time; the calls take turns
+    (``_lock``), each on the whole pool, since the scratch data and the
+    loaded terrains are the pool's.
     """
 
     name = "mujoco"
@@ -164,6 +176,7 @@ class MujocoPhysics:
         }  # fmt: skip
         self._scratch = [mujoco.MjData(mj_model) for _ in range(self.threads)]
         self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="mujoco")
+        self._lock = threading.Lock()
         self.timing = {"calls": 0, "env_steps": 0, "seconds": 0.0, "pool_seconds": 0.0}
 
     def make_data(self) -> PhysicsData:
@@ -232,12 +245,13 @@ class MujocoPhysics:
                     self._randomizer.apply_mujoco(m, params[i])
                 self._step_one(d, m, i, state, time_, out)
 
-        t_pool = time.perf_counter()
-        list(self._pool.map(work, range(len(chunks))))
-        self.timing["pool_seconds"] += time.perf_counter() - t_pool
-        self.timing["calls"] += 1
-        self.timing["env_steps"] += n
-        self.timing["seconds"] += time.perf_counter() - t0
+        with self._lock:
+            t_pool = time.perf_counter()
+            list(self._pool.map(work, range(len(chunks))))
+            self.timing["pool_seconds"] += time.perf_counter() - t_pool
+            self.timing["calls"] += 1
+            self.timing["env_steps"] += n
+            self.timing["seconds"] += time.perf_counter() - t0
         dtype = np.asarray(qpos).dtype
         return tuple(
             out[k].reshape(lead + out[k].shape[1:]).astype(dtype)

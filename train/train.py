@@ -8,6 +8,9 @@ may set ``time_limit_s`` (``--time-limit`` overrides it).
 ``--resume RUN_DIR`` continues a run from its latest checkpoint.  Ctrl-C
 (SIGINT) or SIGTERM stops a run after its current iteration with a
 checkpoint and says how to resume it (exit code 130 or 143).
+``--distributed`` (with ``--coordinator``, ``--num-processes``,
+``--process-id``; or under ``srun``) trains one run over several processes,
+one per host (:mod:`quadteam.distributed`).
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ import time
 import tomllib
 from pathlib import Path
 
-from quadteam import physics
+from quadteam import distributed, physics
 from quadteam.config import load_scenario, parse_bool
 from quadteam.env import shared_env
 
@@ -126,7 +129,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--policy", dest="layout", action=_Renamed, default=None, help="old name of --layout"
     )
+    d = p.add_argument_group(
+        "several processes (one per host)",
+        "start the same command on every host; process 0 writes the run.  Without these flags "
+        "a run is distributed where JAX_COORDINATOR_ADDRESS is set or under srun with several "
+        "tasks (SLURM's variables give the rest)",
+    )  # fmt: skip
+    d.add_argument("--distributed", action="store_true",
+                   help="join a run of several processes (jax.distributed)")  # fmt: skip
+    d.add_argument(
+        "--coordinator",
+        default=None,
+        metavar="HOST:PORT",
+        help="process 0's address (default: JAX_COORDINATOR_ADDRESS or the cluster's)",
+    )
+    d.add_argument("--num-processes", type=int, default=None, metavar="N")
+    d.add_argument("--process-id", type=int, default=None, metavar="I", help="0 to N-1")
+    d.add_argument(
+        "--heartbeat-timeout", type=int, default=None, metavar="SECONDS",
+        help="how long the others wait on a silent process before they stop (JAX's default: 100)",
+    )  # fmt: skip
     return p
+
+
+def _join(args) -> None:
+    """Joins a distributed run where one is asked for (before JAX computes)."""
+    given = (args.coordinator, args.num_processes, args.process_id, args.heartbeat_timeout)
+    if not distributed.wanted(args.distributed or any(g is not None for g in given)):
+        return
+    try:
+        topo = distributed.initialize(*given)
+    except (ValueError, RuntimeError) as e:
+        raise SystemExit(f"error: {e}") from None
+    print(topo.describe(), flush=True)
+
+
+def _say(*args, **kwargs) -> None:
+    """print, on the process that writes the run (all but one are quiet)."""
+    if distributed.is_primary():
+        print(*args, **kwargs)
 
 
 class _Renamed(argparse.Action):
@@ -248,7 +289,7 @@ def _time_limit(value):
 RUN_ERRORS = (
     FileExistsError, CheckpointError, runner.TrainingDiverged, runner.RunDirInUse,
     runner.WarmStartMismatch, runner.MetricsUnreadable, runner.RunStorageError,
-    runner.NothingToResume,
+    runner.NothingToResume, runner.ProcessLost,
 )  # fmt: skip
 
 
@@ -326,13 +367,18 @@ def _run(
     except RUN_ERRORS as e:
         raise SystemExit(f"error: {e}") from None
     except runner.RunFinished as e:
-        print(str(e), flush=True)
+        _say(str(e), flush=True)
         return {}
     except runner.TrainingInterrupted as e:
-        print(str(e), file=sys.stderr, flush=True)
-        if not e.abandoned and e.signum == signal.SIGINT:  # SIGTERM: asked to end, so end
+        _say(str(e), file=sys.stderr, flush=True)
+        _leave_distributed()
+        if (not e.abandoned and e.signum == signal.SIGINT  # SIGTERM: asked to end, so end
+                and distributed.is_primary()):  # fmt: skip
             _final_eval(run_dir, final_eval)
         raise SystemExit(e.exit_code) from None
+    _leave_distributed()
+    if not distributed.is_primary():
+        return last
     if last:  # a resume that trained nothing returned early
         print(
             f"done: {last.get('iteration')} iterations, {last.get('env_steps')} env steps, "
@@ -345,10 +391,19 @@ def _run(
     return last
 
 
+def _leave_distributed() -> None:
+    """The processes part once training is over: process 0 evaluates alone."""
+    if distributed.is_multiprocess():
+        import jax
+
+        jax.distributed.shutdown()
+
+
 def main(argv: list[str] | None = None) -> dict:
     argv = sys.argv[1:] if argv is None else list(argv)
     restore_interrupts()  # past the imports, Ctrl-C is KeyboardInterrupt again
     args = build_parser().parse_args(_attach_negative_numbers(argv))
+    _join(args)
     try:
         if args.resume is not None:
             scenario_cfg, train_cfg = runner.load_config(args.resume)
@@ -356,9 +411,10 @@ def main(argv: list[str] | None = None) -> dict:
             changed = {k: v for k, v in overrides.items() if v != getattr(train_cfg, k)}
             old_cfg, train_cfg = train_cfg, dataclasses.replace(train_cfg, **overrides)
             try:  # refused before anything is built or rewritten (runner.train checks again)
-                runner.check_resume(args.resume, train_cfg)
+                # (process 0's lock alone: the others train in its run)
+                runner.check_resume(args.resume, train_cfg, check_lock=distributed.is_primary())
             except runner.RunFinished as e:
-                print(str(e), flush=True)
+                _say(str(e), flush=True)
                 return {}
             except (runner.NothingToResume, runner.MetricsUnreadable, runner.RunDirInUse,
                     runner.RunStorageError) as e:  # fmt: skip
@@ -376,6 +432,7 @@ def main(argv: list[str] | None = None) -> dict:
                 args.final_eval if args.final_eval is not None
                 else runner.load_run_info(args.resume).get("final_eval_episodes", 0)
             )  # fmt: skip
+            distributed.check_same("the run's config", repr((env.config, train_cfg)))
             return _run(env, train_cfg, args.resume, True, args, _time_limit(args.time_limit),
                         final_eval=final_eval, notes=notes)  # fmt: skip
 
@@ -428,15 +485,20 @@ def main(argv: list[str] | None = None) -> dict:
             init = runner.WarmStart.of(init_from, reset_std=args.init_std)
     except (ValueError, TypeError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
+    try:
+        distributed.check_same("the run's config", repr((env.config, train_cfg)))
+    except RuntimeError as e:
+        raise SystemExit(f"error: {e}") from None
 
     run_dir = (
         args.run_dir
         or (Path(file_cfg["run_dir"]) if file_cfg.get("run_dir") else None)
         or Path("runs") / f"{scenario}-{train_cfg.layout}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
-    print(f"run directory: {run_dir} (physics: {env.backend})", flush=True)
+    run_dir = Path(distributed.broadcast_text(str(run_dir)))  # process 0's clock names it
+    _say(f"run directory: {run_dir} (physics: {env.backend})", flush=True)
     if time_limit is not None:
-        print(f"time limit: {time_limit:.0f} s of training (compilation excluded)", flush=True)
+        _say(f"time limit: {time_limit:.0f} s of training (compilation excluded)", flush=True)
     last = _run(env, train_cfg, run_dir, False, args, time_limit, init, final_eval)
     return last
 
@@ -450,3 +512,21 @@ if __name__ == "__main__":
     except KeyboardInterrupt:  # Ctrl-C before the run owns its directory (building the env)
         print("interrupted before training started: nothing was trained", file=sys.stderr)
         raise SystemExit(130) from None
+    except BaseException as e:
+        if not distributed.is_multiprocess():
+            raise
+        # One of several processes ends in an error: at once, not through the
+        # interpreter's exit, whose shutdown barrier would wait minutes for
+        # processes that wait on this one; its silence ends them
+        # (--heartbeat-timeout).
+        import traceback
+
+        code = e.code if isinstance(e, SystemExit) else 1
+        if isinstance(e, SystemExit) and isinstance(code, str):
+            print(code, file=sys.stderr)
+            code = 1
+        elif not isinstance(e, SystemExit):
+            traceback.print_exc()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code or 0)

@@ -34,6 +34,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from quadteam import distributed
 from quadteam.fileio import atomic_write_text
 from quadteam.ppo.train import TrainState
 
@@ -45,9 +46,18 @@ class CheckpointError(RuntimeError):
     """A checkpoint that is missing or does not fit the run."""
 
 
-def manager(directory: Path, keep: int) -> ocp.CheckpointManager:
+def manager(directory: Path, keep: int, create: bool = True) -> ocp.CheckpointManager:
+    """The run's checkpoint manager.  In a distributed run each process's
+    manager acts alone (process 0 writes host arrays; the others only read,
+    to resume), so orbax's barriers across processes are off."""
+    extra = {}
+    if jax.process_count() > 1:
+        me = jax.process_index()
+        extra["multiprocessing_options"] = ocp.options.MultiprocessingOptions(
+            primary_host=me, active_processes={me}, barrier_sync_key_prefix=f"p{me}"
+        )
     options = ocp.CheckpointManagerOptions(
-        max_to_keep=keep, create=True, enable_async_checkpointing=False
+        max_to_keep=keep, create=create, enable_async_checkpointing=False, **extra
     )
     return ocp.CheckpointManager(Path(directory).resolve(), options=options)
 
@@ -68,10 +78,18 @@ def _is_typed_key(key) -> bool:
     return jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)
 
 
-def save(mgr: ocp.CheckpointManager, env: Any, state: TrainState) -> int:
+def save(mgr: ocp.CheckpointManager | None, env: Any, state: TrainState) -> int:
+    """Writes ``state`` as checkpoint ``state.iteration``.  In a distributed run
+    every process calls it (each hands over its environments' share); the
+    writer, process 0, passes its manager and the others None."""
     step = int(state.iteration)
+    tree = _to_tree(env, state)
+    if jax.process_count() > 1:
+        tree = distributed.to_host(tree)
+    if mgr is None:
+        return step
     with _stderr_held():
-        mgr.save(step, args=ocp.args.StandardSave(_to_tree(env, state)), force=True)
+        mgr.save(step, args=ocp.args.StandardSave(tree), force=True)
         mgr.wait_until_finished()
     step_dir = Path(mgr.directory) / str(step)
     atomic_write_text(step_dir / DIGEST_FILE, json.dumps(digests(step_dir), indent=0) + "\n")
@@ -198,10 +216,13 @@ def restore(mgr: ocp.CheckpointManager, env: Any, template: TrainState) -> Train
     step = mgr.latest_step()
     if step is None:
         raise CheckpointError(f"no complete checkpoint in {mgr.directory}")
-    target = jax.tree.map(
-        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None)),
-        _to_tree(env, template),
-    )
+    if jax.process_count() > 1:  # host arrays: the trainer places them (its ``shard``)
+        target = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), _to_tree(env, template))
+    else:
+        target = jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None)),
+            _to_tree(env, template),
+        )
     try:
         tree = mgr.restore(step, args=ocp.args.StandardRestore(target))
     except (ValueError, KeyError, TypeError) as e:

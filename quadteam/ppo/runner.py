@@ -29,6 +29,7 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
+from quadteam import distributed
 from quadteam.env import TeamEnv
 from quadteam.fileio import atomic_savez_compressed, atomic_write_text
 from quadteam.networks import LAYOUT_REGISTRY
@@ -70,6 +71,10 @@ from quadteam.rundir import (  # noqa: F401 - the run directory's names, re-expo
 
 class TrainingDiverged(RuntimeError):
     """The loss became non-finite."""
+
+
+class ProcessLost(RuntimeError):
+    """Another process of a distributed run is gone: the collectives failed."""
 
 
 class WarmStartMismatch(ValueError):
@@ -449,7 +454,7 @@ class _StopOnSignal:
 
 def _host(metrics: dict) -> dict[str, Any]:
     out = {}
-    for k, v in jax.device_get(metrics).items():
+    for k, v in distributed.to_host(metrics).items():
         v = np.asarray(v)
         out[k] = v.tolist() if v.ndim else float(v)
     return out
@@ -504,7 +509,8 @@ def train(
     if resume and init_from is not None:
         raise ValueError("init_from starts a new run; a resumed run continues its checkpoint")
     run_dir = Path(run_dir)
-    lock = claim(run_dir)
+    # In a distributed run process 0 owns the directory (quadteam.distributed).
+    lock = claim(run_dir) if distributed.is_primary() else None
     try:
         with _StopOnSignal() as stop:
             last = _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from,
@@ -519,7 +525,8 @@ def train(
             f"{f' ({Path(e.filename).name})' if e.filename else ''}; nothing was trained"
         ) from None
     finally:
-        lock.close()  # releases the flock
+        if lock is not None:
+            lock.close()  # releases the flock
     if stop.signum is not None:
         raise TrainingInterrupted(stop.signum, run_dir, last.get("iteration"), last)
     return last
@@ -586,20 +593,26 @@ def _train(
     trainer = make_train(env, cfg)
     if init_from is not None:  # before anything is written: a refusal leaves nothing
         init_from.check(env, cfg, trainer)
-    # On resume too: config.json records what the run continues with.
-    save_config(run_dir, env.config, cfg, run_info)
-    for note in notes:
-        print(note, flush=True)
-    if not resume:  # a fresh run's own record only (not one left by a refused start)
-        (run_dir / INIT_FILE).unlink(missing_ok=True)
-        if init_from is not None:
-            init_from.record(run_dir)
-            print(f"fine-tuning: {init_from.describe()}", flush=True)
-    if resume:  # before the manager lists the steps: a damaged one is moved aside
-        for bad, why in checkpoint.set_aside_damaged(run_dir / CHECKPOINT_DIR):
-            print(f"warning: checkpoint {bad.name} is damaged ({why}), moved to {bad}; "
-                  "resuming from the newest intact one", flush=True)  # fmt: skip
-    mgr = checkpoint.manager(run_dir / CHECKPOINT_DIR, cfg.keep_checkpoints)
+    primary = distributed.is_primary()  # the one process that writes the run
+    if primary:
+        # On resume too: config.json records what the run continues with.
+        save_config(run_dir, env.config, cfg, run_info)
+        for note in notes:
+            print(note, flush=True)
+        if not resume:  # a fresh run's own record only (not one left by a refused start)
+            (run_dir / INIT_FILE).unlink(missing_ok=True)
+            if init_from is not None:
+                init_from.record(run_dir)
+                print(f"fine-tuning: {init_from.describe()}", flush=True)
+        if resume:  # before the manager lists the steps: a damaged one is moved aside
+            for bad, why in checkpoint.set_aside_damaged(run_dir / CHECKPOINT_DIR):
+                print(f"warning: checkpoint {bad.name} is damaged ({why}), moved to {bad}; "
+                      "resuming from the newest intact one", flush=True)  # fmt: skip
+    if resume:  # the others list the checkpoints once process 0 has set any aside
+        distributed.any_process(False)
+    mgr = None
+    if primary or resume:  # the others read a checkpoint to resume, and write none
+        mgr = checkpoint.manager(run_dir / CHECKPOINT_DIR, cfg.keep_checkpoints, create=primary)
     try:
         state = trainer.init(jax.random.PRNGKey(cfg.seed))
         # The iteration is compiled for a fresh state's layout whatever the
@@ -615,26 +628,30 @@ def _train(
         )  # fmt: skip
         if resume:
             state = trainer.shard(checkpoint.restore(mgr, env, state))
+            if not primary:
+                mgr.close()
+                mgr = None
         elif init_from is not None:
             state = trainer.shard(init_from.apply(state))
         start = int(state.iteration)
-        if resume:
+        if resume and primary:
             truncate_metrics(run_dir, start)
             print(f"resuming {run_dir} from checkpoint {start} (of {cfg.num_iterations} "
                   "iterations)", flush=True)  # fmt: skip
-        if progress:
+        if progress and primary:
             print(f"compiling the training iteration ({env.backend} physics; about 10-90 s "
                   "on a CPU)...", flush=True)  # fmt: skip
         t0 = time.perf_counter()
         compiled = compile_iteration(trainer, template, env)
         compile_s = time.perf_counter() - t0
     except BaseException:
-        mgr.close()  # an open manager left to the interpreter's exit dies in tracebacks
+        if mgr is not None:
+            mgr.close()  # an open manager left to the interpreter's exit dies in tracebacks
         raise
 
-    writer = MetricWriter(run_dir, purge_step=start + 1 if resume else None)
+    writer = MetricWriter(run_dir, purge_step=start + 1 if resume else None) if primary else None
     bar = tqdm(
-        total=cfg.num_iterations, initial=start, disable=not progress, unit="it",
+        total=cfg.num_iterations, initial=start, disable=not (progress and primary), unit="it",
         desc=f"{cfg.layout} {env.config.name}", dynamic_ncols=True,
     )  # fmt: skip
     last: dict[str, Any] = {}
@@ -654,6 +671,10 @@ def _train(
             # Read once: a signal landing later in this iteration is seen by the next one,
             # so a stop always comes with its checkpoint.
             stopping = stop.signum is not None
+            if distributed.is_multiprocess():  # every process stops after the same iteration
+                stopping, out_of_time = distributed.any_process(stopping, out_of_time)
+                if stopping and stop.signum is None:  # asked of another process
+                    stop.signum = signal.SIGTERM
             last_one = done_it == cfg.num_iterations or out_of_time or stopping
             if done_it % cfg.log_every == 0 or last_one:
                 host = _host(metrics)
@@ -672,18 +693,22 @@ def _train(
                     host["perf/physics_fraction"] = spent / max(elapsed, 1e-9)
                     window_physics = physics_timing["seconds"]
                 window_start, window_steps = time.perf_counter(), 0
-                if not math.isfinite(host["loss/total"]):
+                if not math.isfinite(host["loss/total"]):  # the same on every process
+                    kept = mgr.latest_step() if mgr is not None else "process 0's latest"
                     raise TrainingDiverged(
                         f"non-finite loss at iteration {done_it}; the latest good checkpoint "
-                        f"is {mgr.latest_step()} in {run_dir / CHECKPOINT_DIR}"
+                        f"is {kept} in {run_dir / CHECKPOINT_DIR}"
                     )
-                _write(run_dir, mgr, METRICS_FILE, writer.write, done_it, host)
+                if writer is not None:
+                    _write(run_dir, mgr, METRICS_FILE, writer.write, done_it, host)
                 last = host
                 bar.set_postfix(progress_fields(host), refresh=False)
             if done_it % cfg.checkpoint_every == 0 or last_one:
                 # The small policy first: on a full disk it may fit where the
-                # checkpoint does not.
-                _write(run_dir, mgr, POLICY_FILE, export_policy, run_dir, state)
+                # checkpoint does not.  (Every process takes part in a checkpoint:
+                # process 0 gathers the environments' shares, then writes.)
+                if primary:
+                    _write(run_dir, mgr, POLICY_FILE, export_policy, run_dir, state)
                 _write(run_dir, mgr, f"checkpoint {done_it}", checkpoint.save, mgr, env, state)
             bar.update(1)
             if stopping:
@@ -691,14 +716,28 @@ def _train(
             if out_of_time:
                 bar.write(f"time limit of {time_limit_s:.0f} s reached after {done_it} iterations")
                 break
+    except jax.errors.JaxRuntimeError as e:
+        if not distributed.is_multiprocess():
+            raise
+        # A peer died or was killed: the collective that waited on it fails
+        # (gloo at once, on a closed connection).  Say what is kept, in a line.
+        why = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), type(e).__name__)
+        kept = (f"checkpoint {mgr.latest_step()} in {run_dir / CHECKPOINT_DIR}" if mgr
+                else f"process 0's checkpoints in {run_dir / CHECKPOINT_DIR}")  # fmt: skip
+        raise ProcessLost(
+            f"another process of this distributed run is gone ({why[:200]}); stopped. Kept: "
+            f"{kept}; resume with --resume {run_dir} on every host"
+        ) from None
     except KeyboardInterrupt:  # a third Ctrl-C: stop now, say what is kept
         bar.close()
         raise TrainingInterrupted(
-            signal.SIGINT, run_dir, mgr.latest_step(), last, abandoned=True
+            signal.SIGINT, run_dir, mgr.latest_step() if mgr else None, last, abandoned=True
         ) from None
     finally:
         bar.close()
-        for closing in (writer.close, mgr.close):
+        for closing in (writer and writer.close, mgr and mgr.close):
+            if closing is None:
+                continue
             try:
                 closing()
             except OSError:
@@ -748,6 +787,9 @@ def _write(run_dir: Path, mgr, what: str, fn, *args) -> Any:
 
 def export_policy(run_dir: Path, state: TrainState) -> Path:
     """The policy trees, observation statistics and iteration, as a small ``.npz``."""
+    state = state.replace(params={"policy": distributed.to_host(state.params["policy"])},
+                          normalizer=distributed.to_host(state.normalizer),
+                          iteration=distributed.to_host(state.iteration))  # fmt: skip
     flat = {"iteration": np.asarray(state.iteration)}
     for path, leaf in jax.tree_util.tree_leaves_with_path(state.params["policy"]):
         flat["policy/" + jax.tree_util.keystr(path)] = np.asarray(leaf)

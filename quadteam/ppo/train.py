@@ -14,9 +14,13 @@ jitted PPO iteration:
 5. the observation statistics absorb the rollout (after the update, so the
    update's log-probabilities match the ones the policy acted with).
 
-Data parallelism: the environment batch is sharded over all local devices
-(``jax.sharding``) and parameters are replicated; minibatches are cut within
-each device's share, so only gradients cross devices.
+Data parallelism: the environment batch is sharded over every device (of
+every process, in a distributed run: :mod:`quadteam.distributed`) and the
+parameters are replicated; minibatches are cut within each device's share,
+so only gradients cross devices.  The rollout runs per device
+(``jax.shard_map``): each device steps its own environments, so MuJoCo C's
+host callback sees its own process's share (under the global sharding XLA
+would gather the batch to one device, which across processes is wrong).
 """
 
 from __future__ import annotations
@@ -95,13 +99,23 @@ class TrainState:
 
 
 def mesh_for(num_envs: int) -> Mesh:
-    """A 1-D mesh over the local devices that evenly divide the batch."""
-    devices = jax.local_devices()
+    """A 1-D mesh over every device (of every process), which must divide the batch."""
+    devices = jax.devices()
     if num_envs % len(devices):
-        raise ValueError(
-            f"num_envs={num_envs} must be a multiple of the {len(devices)} local devices"
-        )
+        where = (f"{len(devices)} devices of {jax.process_count()} processes"
+                 if jax.process_count() > 1 else f"{len(devices)} local devices")  # fmt: skip
+        raise ValueError(f"num_envs={num_envs} must be a multiple of the {where}")
     return Mesh(np.array(devices), ("batch",))
+
+
+def _placeable(x):
+    """``x`` as ``jax.device_put`` takes it onto a sharding that spans processes:
+    a host array (a typed PRNG key as its key data, wrapped again after)."""
+    if jax.process_count() == 1 or not isinstance(x, jax.Array):
+        return x, None
+    if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+        return np.asarray(jax.random.key_data(x)), jax.random.key_impl(x)
+    return np.asarray(x), None
 
 
 def clip_grads(grads: dict, max_norm: float, per_tree_axis: bool) -> tuple[dict, jax.Array]:
@@ -210,19 +224,22 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
     if schedule is not None and not schedule.is_scheduled(cfg.curriculum_every):
         schedule = None
 
+    def placed(state: TrainState, put) -> TrainState:
+        # The environments split over the devices, the rest replicated.
+        whole = ("params", "opt_state", "normalizer", "key", "iteration")
+        split = ("env_state", "episodes")
+        fields = {f: jax.tree.map(lambda x: put(x, replicated), getattr(state, f)) for f in whole}
+        fields.update({f: jax.tree.map(lambda x: put(x, batch_sharding), getattr(state, f))
+                       for f in split})  # fmt: skip
+        return state.replace(**fields)
+
     def shard(state: TrainState) -> TrainState:
         def put(x, sharding):
-            return jax.device_put(x, sharding)
+            host, impl = _placeable(x)
+            out = jax.device_put(host, sharding)
+            return out if impl is None else jax.random.wrap_key_data(out, impl=impl)
 
-        return state.replace(
-            params=jax.tree.map(lambda x: put(x, replicated), state.params),
-            opt_state=jax.tree.map(lambda x: put(x, replicated), state.opt_state),
-            normalizer=jax.tree.map(lambda x: put(x, replicated), state.normalizer),
-            env_state=jax.tree.map(lambda x: put(x, batch_sharding), state.env_state),
-            episodes=jax.tree.map(lambda x: put(x, batch_sharding), state.episodes),
-            key=put(state.key, replicated),
-            iteration=put(state.iteration, replicated),
-        )
+        return placed(state, put)
 
     def init(key: jax.Array) -> TrainState:
         key, key_params, key_envs = jax.random.split(key, 3)
@@ -307,6 +324,22 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
             lambda c, i: sgd_step(c, minibatch(i), warming), carry, jp.arange(cfg.num_minibatches)
         )
 
+    def device_rollout(params, stats, env_state, episodes, key):
+        # One device's share of the batch; each device draws its own noise.
+        if num_devices > 1:
+            key = jax.random.fold_in(key, jax.lax.axis_index("batch"))
+        policy = make_policy(nets, params, preprocessor(stats, cfg.normalize_observations))
+        return rollout(env, policy, env_state, episodes, key, cfg.unroll_length)
+
+    batch, whole, time_batch = PartitionSpec("batch"), PartitionSpec(), PartitionSpec(None, "batch")
+    sharded_rollout = jax.shard_map(
+        device_rollout, mesh=mesh, in_specs=(whole, whole, batch, batch, whole),
+        out_specs=(batch, batch, time_batch, time_batch),
+        # MuJoCo C's pure_callback returns values with no record of the axis
+        # they vary over, which the check would refuse in the scan's carry.
+        check_vma=False,
+    )  # fmt: skip
+
     def to_device_major(x):
         # [T, B, ...] -> [D, (B/D) * T, ...]: each device's samples stay on it.
         x = jp.swapaxes(x, 0, 1)  # [B, T, ...]
@@ -324,9 +357,8 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         # iteration's ceiling on its std (a no-op when it is off).
         ceiling = std_ceiling(state.iteration, cfg)
         state = state.replace(params=cap_std(state.params, ceiling))
-        policy = make_policy(nets, state.params, prep)
-        env_state, episodes, traj, finished = rollout(
-            env, policy, env_state, state.episodes, key_roll, cfg.unroll_length
+        env_state, episodes, traj, finished = sharded_rollout(
+            state.params, stats, env_state, state.episodes, key_roll
         )
         values = nets.value(state.params, prep(traj.obs))  # [T, B, G]
         bootstrap = nets.value(state.params, prep(env_state.obs))  # [B, G]
@@ -371,7 +403,15 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         )
         return new_state, metrics
 
-    return Trainer(init, jax.jit(iteration, donate_argnums=0), shard, nets, optimizer.init, cfg)
+    # The outputs' layout pinned to the inputs' (a tree prefix), so one
+    # iteration's state is the next one's input as compiled: XLA would leave an
+    # empty field (``act`` of a model without actuator state) replicated, which
+    # a run of several processes refuses.
+    layout = TrainState(params=replicated, opt_state=replicated, normalizer=replicated,
+                        env_state=batch_sharding, episodes=batch_sharding, key=replicated,
+                        iteration=replicated)  # fmt: skip
+    jitted = jax.jit(iteration, donate_argnums=0, out_shardings=(layout, replicated))
+    return Trainer(init, jitted, shard, nets, optimizer.init, cfg)
 
 
 def _spread_episodes(env: Any, env_state: Any, key: jax.Array) -> Any:

@@ -1,0 +1,193 @@
+"""Training over several processes (quadteam.distributed): two processes on this
+machine, one CPU device each, against one process of two devices."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from quadteam import distributed
+from quadteam.ppo import runner
+
+ROOT = Path(__file__).resolve().parent.parent
+# The real team (MuJoCo C, whose host callback must see each process's own
+# share of the batch), as small as a run goes: 2 environments, 4 steps.
+TINY = ["--config", "quick", "--num-envs", "2", "--unroll-length", "4", "--num-minibatches", "2",
+        "--checkpoint-every", "1", "--final-eval", "0", "--no-progress"]  # fmt: skip
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+def _env(devices: int = 1) -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT)  # this checkout's quadteam, wherever the venv points
+    if devices > 1:
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") +
+                            f" --xla_force_host_platform_device_count={devices}")  # fmt: skip
+    return env
+
+
+def _train(*args) -> list[str]:
+    """The command of a new tiny run, or of a resume (which keeps the run's config)."""
+    start = ["--no-progress"] if "--resume" in args else TINY
+    return [sys.executable, "-m", "train.train", *start, *map(str, args)]
+
+
+def _start_pair(args, port: int, log_dir: Path) -> list[tuple[subprocess.Popen, Path]]:
+    procs = []
+    for i in range(2):
+        log = log_dir / f"process{i}.log"
+        cmd = _train(*args, "--coordinator", f"localhost:{port}", "--num-processes", 2,
+                     "--process-id", i, "--heartbeat-timeout", 30)  # fmt: skip
+        with log.open("w") as f:
+            procs.append((subprocess.Popen(cmd, cwd=ROOT, env=_env(), stdout=f,
+                                           stderr=subprocess.STDOUT), log))  # fmt: skip
+    return procs
+
+
+def _wait_pair(procs, limit_s: float = 900) -> list[str]:
+    """Each process's output once both have ended (the limit only guards a hang)."""
+    out = []
+    for p, log in procs:
+        try:
+            p.wait(timeout=limit_s)
+        except subprocess.TimeoutExpired:
+            for q, _ in procs:
+                q.kill()
+            pytest.fail(f"a process of the pair hung:\n{log.read_text()[-3000:]}")
+        out.append(log.read_text())
+    for (p, _), text in zip(procs, out, strict=True):
+        assert p.returncode == 0, text[-3000:]
+    return out
+
+
+def _policy(run_dir: Path) -> dict:
+    with np.load(run_dir / "policy.npz") as z:
+        return {k: z[k] for k in z.files}
+
+
+@pytest.mark.slow
+def test_two_processes_train_and_resume_as_one_process_of_two_devices(tmp_path):
+    """Two processes (one device each) train an iteration, stop, and resume to
+    the second: the same parameters and metrics, to the bit, as one process of
+    two devices training both iterations; process 0 alone writes and prints."""
+    two, one = tmp_path / "two", tmp_path / "one"
+    # Stopped by a time limit (agreed by both) after iteration 1 of 2, so the
+    # noise schedule, a fraction of num_iterations, is the one-process run's.
+    first = _wait_pair(_start_pair(["--run-dir", two, "--num-iterations", 2, "--time-limit", 0],
+                                   _free_port(), tmp_path))  # fmt: skip
+    assert "time limit of 0 s reached after 1 iterations" in first[0]
+    assert "process 1 of 2" in first[1] and "run directory" not in first[1]
+    assert "run directory" in first[0]
+    resumed = _wait_pair(_start_pair(["--resume", two], _free_port(), tmp_path))
+    assert "resuming" in resumed[0] and "from checkpoint 1" in resumed[0]
+    out = subprocess.run(
+        _train("--run-dir", one, "--num-iterations", 2),
+        cwd=ROOT,
+        env=_env(devices=2),
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+
+    a, b = _policy(two), _policy(one)
+    assert int(a["iteration"]) == int(b["iteration"]) == 2
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-6, err_msg=k)
+    # One metrics writer: a line per iteration, the numbers of the one-process run.
+    rows = [[json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()]
+            for d in (two, one)]  # fmt: skip
+    assert [r["iteration"] for r in rows[0]] == [1, 2]
+    for ra, rb in zip(*rows, strict=True):
+        for k in ("reward/total", "loss/total", "payload/forward_speed"):
+            assert ra[k] == pytest.approx(rb[k], abs=1e-6), k
+    assert sorted(p.name for p in (two / "checkpoints").iterdir()) == ["1", "2"]
+
+
+@pytest.mark.slow
+def test_a_killed_process_stops_the_other_with_one_line(tmp_path):
+    """SIGKILL on process 1 mid-run: process 0 does not wait on it forever; it
+    stops with one line saying what is gone and what it keeps, and its
+    checkpoints resume."""
+    run = tmp_path / "run"
+    procs = _start_pair(["--run-dir", run, "--num-iterations", 100000], _free_port(), tmp_path)
+    try:
+        while runner.latest_intact_checkpoint(run) is None:  # a checkpoint to keep
+            if any(p.poll() is not None for p, _ in procs):
+                pytest.fail("a process ended early:\n" +
+                            "\n".join(log.read_text()[-2000:] for _, log in procs))  # fmt: skip
+            time.sleep(0.5)
+        procs[1][0].send_signal(signal.SIGKILL)
+        survivor, log = procs[0]
+        survivor.wait(timeout=600)  # a guard against a hang, far above the seconds it takes
+    finally:
+        for p, _ in procs:
+            if p.poll() is None:
+                p.kill()
+    text = log.read_text()
+    assert survivor.returncode not in (0, None), text[-3000:]
+    line = next((ln for ln in text.splitlines() if ln.startswith("error: ")), None)
+    assert line is not None, text[-3000:]
+    assert "another process of this distributed run is gone" in line, line
+    assert f"resume with --resume {run}" in line
+    assert "Traceback" not in text
+    # What it keeps is whole: the newest checkpoint passes its digests.
+    assert runner.latest_intact_checkpoint(run) is not None
+
+
+def test_flags_out_of_range_are_refused_before_jax_starts():
+    from train import train
+
+    for flags, match in [
+        (["--num-processes", "2", "--process-id", "2"], "below --num-processes 2"),
+        (["--num-processes", "0"], "at least 1"),
+        (["--process-id", "-1"], ">= 0"),
+        (["--coordinator", "nohost"], "HOST:PORT"),
+        (["--heartbeat-timeout", "0"], "at least 1 second"),
+    ]:
+        with pytest.raises(SystemExit, match=match):
+            train.main(["--config", "quick", *flags])
+
+
+def test_a_process_knows_it_is_one_of_several():
+    assert not distributed.wanted(False, {})
+    assert distributed.wanted(True, {})
+    assert distributed.wanted(False, {"JAX_COORDINATOR_ADDRESS": "10.0.0.1:1234"})
+    # srun with several tasks, not an allocation's one-task shell
+    assert distributed.wanted(False, {"SLURM_STEP_ID": "0", "SLURM_STEP_NUM_TASKS": "4"})
+    assert not distributed.wanted(False, {"SLURM_STEP_ID": "0", "SLURM_STEP_NUM_TASKS": "1"})
+    assert not distributed.wanted(False, {"SLURM_NTASKS": "4"})
+
+
+def test_alone_the_collectives_are_the_values_themselves():
+    assert distributed.any_process(True) is True
+    assert distributed.any_process(False, True) == (False, True)
+    assert distributed.broadcast_text("runs/x") == "runs/x"
+    distributed.check_same("the config", "anything")  # nothing to disagree with
+    tree = distributed.to_host({"a": np.arange(3.0)})
+    assert isinstance(tree["a"], np.ndarray)
+
+
+def test_importing_the_training_command_starts_no_jax_backend():
+    """jax.distributed.initialize must come before JAX starts a backend: the
+    command's imports may not start one (a default argument that resolved
+    the physics did)."""
+    code = ("import jax._src.xla_bridge as xb\n"
+            "import train.train\n"
+            "assert not xb._backends, 'a JAX backend started at import'\n")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=_env(),
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]

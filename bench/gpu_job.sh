@@ -11,7 +11,10 @@
 #   bench/gpu_job.sh bench OUT   the benchmark rows at batch 4096 (env,
 #                                physics limit, the three training layouts,
 #                                brax's PPO, MuJoCo C on the host's cores),
-#                                written to OUT/gpu.json after every row
+#                                written to OUT/gpu.json after every row; then
+#                                MJX's JAX and Warp implementations at 4096
+#                                and 8192 (OUT/gpu-impl.json) where warp-lang
+#                                is installed
 #   bench/gpu_job.sh all OUT     both, in that order
 #
 # Each part runs under its own time limit; a failure of one part does not
@@ -55,6 +58,19 @@ run_bench() {
     --unroll 25 --minibatches 8 --mujoco-c 1024 --out "$out/gpu.json" >"$out/bench.log" 2>&1
   local rc=$?
   log "bench: exit $rc after $((SECONDS - t0)) s"
+  # MJX's two implementations side by side at 4096 and 8192 environments
+  # (env steps and the decentralized training iteration): the faster is
+  # auto's choice on a GPU.  Warp needs warp-lang, an optional extra.
+  if "$py" -c "import warp" 2>/dev/null; then
+    log "bench: mjx and mjx-warp at 4096 and 8192 into $out/gpu-impl.json"
+    t0=$SECONDS
+    timeout 420 "$py" -m quadteam.benchmark --backend mjx mjx-warp --batch 4096 8192 \
+      --steps 50 --training 4096 --layouts decentralized --unroll 25 --minibatches 8 \
+      --out "$out/gpu-impl.json" >"$out/bench-impl.log" 2>&1 || rc=1
+    log "bench: implementations done after $((SECONDS - t0)) s"
+  else
+    log "bench: warp-lang is not installed here, so no mjx-warp rows (pip install warp-lang)"
+  fi
   return $rc
 }
 

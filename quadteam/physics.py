@@ -9,6 +9,11 @@ functions, whichever backend ran.
 
 * ``mjx``: MuJoCo MJX, jitted and batched with the rest of the step (the
   accelerator path).  Its state is the whole ``mjx.Data``.
+* ``mjx-warp``: the same through MJX's Warp implementation
+  (``mjx.put_model(m, impl="warp")``; needs ``warp-lang``, the ``warp``
+  extra).  Warp's contact buffers are shared by the batch: each
+  environment has ``WARP_CONTACTS_PER_ENV`` of them for batches up to
+  ``WARP_MAX_ENVS`` (``env.max_batch``; the trainer refuses a larger one).
 * ``mujoco``: MuJoCo C on every CPU core.  The step leaves XLA through
   ``jax.pure_callback``; a persistent pool of threads steps the batch's
   environments with ``mujoco.mj_step``, which releases the GIL.  Its state
@@ -42,7 +47,14 @@ from flax import struct
 
 from quadteam.mjx_import import mjx
 
-BACKENDS = ("mjx", "mujoco", "auto")
+BACKENDS = ("mjx", "mjx-warp", "mujoco", "auto")
+# Warp's capacities (MuJoCo Warp sizes its buffers up front): contacts for a
+# whole batch (``naconmax``, shared out among the environments a step sees)
+# and constraint rows per environment (``njmax``).  A team on a heightfield
+# has about 30 contacts; 64 leaves room for all 16 feet and the payload's.
+WARP_CONTACTS_PER_ENV = 64
+WARP_MAX_ENVS = 8192
+WARP_NJMAX = 256
 
 # The mjx.Data fields one step carries to the next (the rest it recomputes).
 CARRIED = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "time")
@@ -92,22 +104,47 @@ def cpu_threads() -> int:
     return os.cpu_count() or 1
 
 
-class MjxPhysics:
-    """MJX: a ``lax.scan`` of ``mjx.step`` inside the jitted env step."""
+def check_warp() -> None:
+    """An ImportError saying how to install Warp, where it is missing."""
+    try:
+        import warp  # noqa: F401
+    except ImportError:
+        raise ImportError(
+            "backend mjx-warp needs NVIDIA Warp: pip install -e '.[warp]' (warp-lang); "
+            "or use backend mjx or mujoco"
+        ) from None
 
-    name = "mjx"
+
+class MjxPhysics:
+    """MJX: a ``lax.scan`` of ``mjx.step`` inside the jitted env step.
+
+    ``impl="warp"``: MJX's Warp implementation (backend ``mjx-warp``), the
+    same contract; ``max_envs`` sizes its shared contact buffers.
+    """
 
     def __init__(
         self, mj_model: mujoco.MjModel, hfield_data: jax.Array | None, n_substeps: int,
-        randomizer=None,
+        randomizer=None, impl: str = "jax", max_envs: int = WARP_MAX_ENVS,
     ):  # fmt: skip
-        self.mjx_model = mjx.put_model(mj_model)
+        if impl == "warp":
+            check_warp()
+        self.impl = impl
+        self.name = "mjx" if impl == "jax" else f"mjx-{impl}"
+        self._mj_model = mj_model
+        self._max_envs = max_envs
+        self.max_batch = max_envs if impl == "warp" else None  # None: any batch
+        self.mjx_model = mjx.put_model(mj_model, impl=impl)
         self._hfield_data = hfield_data  # [L, V, nrow * ncol] or None (a plane)
         self.n_substeps = n_substeps
         self._randomizer = randomizer  # quadteam.randomize.Randomizer or None
 
     def make_data(self) -> mjx.Data:
-        return mjx.make_data(self.mjx_model)
+        if self.impl == "jax":
+            return mjx.make_data(self.mjx_model)
+        return mjx.make_data(
+            self._mj_model, impl=self.impl, naconmax=WARP_CONTACTS_PER_ENV * self._max_envs,
+            njmax=WARP_NJMAX,
+        )  # fmt: skip
 
     def model_at(self, level: jax.Array, variant: jax.Array) -> mjx.Model:
         if self._hfield_data is None:
@@ -293,8 +330,19 @@ def make_physics(
     ``randomizer``: a :class:`quadteam.randomize.Randomizer` whose values ``step``
     may be given, or None."""
     name = resolve_backend(backend)
-    if name == "mjx":
+    if name == "mjx-warp" and hfield_data is not None:
+        # MuJoCo Warp holds one heightfield for every world (hfield_data has no
+        # world axis), so the curriculum's per-environment terrain cannot be
+        # given to it; a world's own terrain would need one hfield asset per
+        # terrain and a per-world geom_dataid.
+        raise ValueError(
+            "backend mjx-warp runs flat scenarios only (straight, curve, joystick, robust): "
+            "MuJoCo Warp keeps one heightfield for the whole batch, and the terrain "
+            "curriculum gives each environment its own; use backend mjx or mujoco"
+        )
+    if name in ("mjx", "mjx-warp"):
         hfield = None if hfield_data is None else jp.asarray(hfield_data)
-        return MjxPhysics(mj_model, hfield, n_substeps, randomizer=randomizer)
+        impl = "jax" if name == "mjx" else "warp"
+        return MjxPhysics(mj_model, hfield, n_substeps, randomizer=randomizer, impl=impl)
     hfield = None if hfield_data is None else np.asarray(hfield_data)
     return MujocoPhysics(mj_model, hfield, n_substeps, randomizer=randomizer)

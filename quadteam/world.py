@@ -141,7 +141,13 @@ class TeamWorld:
             qpos = qpos.at[idx.joint_qpos].add(jitter)
         standing = jp.tile(self._standing, self.config.scene.num_agents)
         ctrl = jp.zeros(self.mj_model.nu).at[idx.actuators.ravel()].set(standing)
-        return self._data0.replace(qpos=qpos, ctrl=ctrl)
+        data0 = self._data0
+        if self.backend == "mjx-warp":
+            # Warp's contact buffers are the batch's, not each environment's, so
+            # vmap leaves them unbatched and jit would hand back _data0's own
+            # arrays, which a donating caller (the training iteration) deletes.
+            data0 = jax.tree.map(jp.copy, data0)
+        return data0.replace(qpos=qpos, ctrl=ctrl)
 
     def _push(self, data, info: dict):
         """Every ``push.every_s`` seconds: a horizontal velocity kick of the

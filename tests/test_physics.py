@@ -102,6 +102,54 @@ def test_backends_agree_under_domain_randomization(randomized_mjx, randomized_c,
     assert np.abs(np.array([o for o, _ in b]) - np.array([o for o, _ in nominal])).max() > 0.1
 
 
+@pytest.fixture(scope="module")
+def flat_warp():
+    """The straight scenario on MJX's Warp implementation (warp-lang, CPU here)."""
+    pytest.importorskip("warp", reason="backend mjx-warp needs warp-lang (the warp extra)")
+    return Compiled(quadteam.make_env("straight", backend="mjx-warp"))
+
+
+@pytest.mark.slow
+def test_mjx_warp_agrees_with_mujoco_c_on_flat_ground(flat_warp, flat_c):
+    """MJX through Warp meets the same tolerances against MuJoCo C as MJX's JAX
+    implementation does (measured on the CPU: h 0.0004 m, q 0.023 rad)."""
+    levels = jp.zeros(2, jp.int32)
+    _assert_agree(_trace(flat_warp, levels), _trace(flat_c, levels))
+    assert flat_warp.env.backend == "mjx-warp"
+
+
+@pytest.mark.slow
+def test_mjx_warp_trains_two_iterations(flat_warp):
+    """The training iteration compiles and runs on Warp, and its donated state
+    leaves the environment's own data whole (Warp's batch-wide contact
+    buffers were once handed back as the environment's, then deleted)."""
+    from quadteam.networks import NetworkConfig
+    from quadteam.ppo.train import TrainConfig, make_train
+
+    cfg = TrainConfig(num_envs=4, unroll_length=3, num_minibatches=2, num_iterations=2,
+                      network=NetworkConfig(hidden=(16, 16)))  # fmt: skip
+    trainer = make_train(flat_warp.env, cfg)
+    state = trainer.init(jax.random.PRNGKey(0))
+    for _ in range(2):
+        state, metrics = trainer.iteration(state)
+    assert np.isfinite(float(metrics["loss/total"]))
+    assert int(state.iteration) == 2
+    # The physics-limit row resets op by op (vmap, no jit), which hands out
+    # the very arrays of the environment's own data where Warp leaves them
+    # unbatched, then donates them; the environment must still start episodes.
+    from quadteam.benchmark import measure_physics
+
+    assert measure_physics(flat_warp.env, batch=2, steps=1, repeats=1)["backend"] == "mjx-warp"
+    fresh = jax.jit(jax.vmap(flat_warp.env.reset))(jax.random.split(jax.random.PRNGKey(1), 2))
+    assert np.all(np.isfinite(np.asarray(fresh.obs)))
+
+
+def test_mjx_warp_refuses_a_terrain_of_its_own_per_environment():
+    pytest.importorskip("warp", reason="backend mjx-warp needs warp-lang (the warp extra)")
+    with pytest.raises(ValueError, match="flat scenarios only"):
+        quadteam.make_env("terrain", zscale_max=0.1, backend="mjx-warp")
+
+
 def test_backend_choice():
     assert physics.resolve_backend("mjx") == "mjx"
     assert physics.resolve_backend("mujoco") == "mujoco"

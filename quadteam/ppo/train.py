@@ -207,6 +207,12 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
     # it inside the jitted iteration and checkpoints carry it.
     optimizer = optax.inject_hyperparams(optax.adam)(learning_rate=cfg.learning_rate)
     adaptive_lr = cfg.learning_rate_schedule == "adaptive"
+    max_batch = getattr(getattr(env, "physics", None), "max_batch", None)
+    if max_batch is not None and cfg.num_envs > max_batch:  # Warp's contact buffers
+        raise ValueError(
+            f"num_envs={cfg.num_envs} is more than the {max_batch} environments the "
+            f"{env.backend} physics has contact buffers for (quadteam.physics.WARP_MAX_ENVS)"
+        )
     mesh = mesh_for(cfg.num_envs)
     num_devices = mesh.devices.size
     per_device = cfg.num_envs // num_devices

@@ -19,7 +19,7 @@ BACKENDS ?= mujoco mjx
 SCENARIOS ?= straight straight-robust
 BENCH_ARGS ?=
 
-.PHONY: setup test test-fast lint format train bench results clean
+.PHONY: setup test test-fast test-warp lint format train bench results clean
 
 setup: $(STAMP)
 
@@ -44,6 +44,14 @@ test: setup
 test-fast: setup
 	$(PYTEST) -m "not slow" tests
 
+# The mjx-warp backend's tests (skipped by `make test`, which has no Warp): its
+# own virtual environment, the project with the warp extra (Warp's CPU path).
+WARP_VENV := .venv-warp
+test-warp:
+	test -x $(WARP_VENV)/bin/python || $(PYTHON) -m venv $(WARP_VENV)
+	$(WARP_VENV)/bin/python -m pip install -q --no-compile -c requirements.lock -e '.[dev,warp]'
+	$(WARP_VENV)/bin/python -m pytest -q tests/test_physics.py -k warp
+
 lint: setup
 	$(VENV)/bin/ruff check quadteam train tests
 	$(VENV)/bin/ruff format --check quadteam train tests
@@ -64,4 +72,4 @@ results: setup
 	$(PY) -m train.results $(ARGS)
 
 clean:
-	rm -rf $(VENV) .pytest_cache
+	rm -rf $(VENV) $(WARP_VENV) .pytest_cache

@@ -55,3 +55,16 @@ def test_mjx_is_imported_without_its_warp_lines(module):
                        text=True, cwd=ROOT)  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
     assert "Failed to import" not in r.stdout + r.stderr
+
+
+def test_no_class_or_function_grows_past_the_size_limits():
+    """The house's ratchet (quadteam/codesize.py): a unit over the limits is
+    one of the known ones and no larger than when the ratchet was set."""
+    from quadteam import codesize
+
+    found = codesize.over_limits(Path(__file__).resolve().parent.parent)
+    new = sorted(set(found) - set(codesize.KNOWN_LARGER))
+    assert not new, f"new units over the limits: {[(n, found[n]) for n in new]}"
+    grew = {n: (codesize.KNOWN_LARGER[n], v) for n, v in found.items()
+            if v > codesize.KNOWN_LARGER[n]}  # fmt: skip
+    assert not grew, f"grew (was, now): {grew}"

@@ -59,8 +59,9 @@ run_bench() {
   local rc=$?
   log "bench: exit $rc after $((SECONDS - t0)) s"
   # MJX's two implementations side by side at 4096 and 8192 environments
-  # (env steps and the decentralized training iteration): the faster is
-  # auto's choice on a GPU.  Warp needs warp-lang, an optional extra.
+  # (env steps and the decentralized training iteration): the figures that
+  # would decide auto's choice on a GPU (mjx today).  Warp needs warp-lang,
+  # an optional extra.
   if "$py" -c "import warp" 2>/dev/null; then
     log "bench: mjx and mjx-warp at 4096 and 8192 into $out/gpu-impl.json"
     t0=$SECONDS

@@ -22,7 +22,6 @@ ROOTS = ("quadteam", "train")
 KNOWN_LARGER = {
     "quadteam/env.py:TeamEnv": 250,
     "quadteam/ppo/train.py:make_train": 218,
-    "quadteam/ppo/runner.py:_train": 164,
     "train/train.py:main": 102,
     "quadteam/evaluate.py:evaluate": 96,
     "quadteam/benchmark.py:main": 87,

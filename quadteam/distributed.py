@@ -13,15 +13,16 @@ across processes by XLA's collectives (gloo on CPUs, NCCL on GPUs).
 One process, process 0 (:func:`is_primary`), owns the run directory: it
 claims it, writes config.json, the metrics, the checkpoints and the policy,
 and runs the end-of-run evaluation.  The others compute and write nothing.
-Before a checkpoint every process hands its share of the environments to
-process 0 (:func:`to_host`), so a checkpoint is the same file a one-process
-run writes: a run started on N processes resumes on any number of them, on
-a filesystem every process sees.  A stop (Ctrl-C, SIGTERM, a time limit) is
+Before a checkpoint the processes gather their shares of the environments
+(:func:`to_host`: every process receives the whole state, process 0 writes
+it), so a checkpoint is the same file a one-process run writes: a run
+started on N processes resumes on any number of them, on a filesystem every
+process sees.  A stop (Ctrl-C, SIGTERM, a time limit) is
 agreed on by all processes at the end of each iteration (:func:`any_process`)
 so that all of them write, or skip, the same checkpoint.
 
 A process that dies closes its connections: the collective the others wait
-in fails, and each of them stops with one line
+in fails, and inside the training loop each of them stops with one line
 (:class:`quadteam.ppo.runner.ProcessLost`) naming what process 0 keeps.  A
 process that hangs, or a host cut off, stops sending heartbeats; JAX's
 coordination service then ends every other process ``--heartbeat-timeout``
@@ -117,6 +118,8 @@ def initialize(
             f"could not join the distributed run ({first}); give --coordinator HOST:PORT, "
             "--num-processes N and --process-id I on every host, or run under srun"
         ) from None
+    global _joined
+    _joined = (jax.process_index(), jax.process_count())
     return topology(coordinator)
 
 
@@ -130,13 +133,30 @@ def topology(coordinator: str | None = None) -> Topology:
     )
 
 
+# (process index, process count) once :func:`initialize` joined a run; kept
+# after ``jax.distributed.shutdown``, which ends the collectives, not the
+# process's place (process 0 still evaluates, the others still keep quiet).
+_joined: tuple[int, int] | None = None
+
+
+def _place() -> tuple[int, int]:
+    if _joined is not None:
+        return _joined
+    if jax.distributed.is_initialized():  # a caller that initialized JAX itself
+        return jax.process_index(), jax.process_count()
+    return 0, 1  # alone; asked without starting a JAX backend
+
+
 def is_multiprocess() -> bool:
-    return jax.process_count() > 1
+    """Whether this process is one of several.  Asked outside a distributed run
+    it starts no JAX backend (``--help`` and early errors stay quick, and
+    print no platform warnings)."""
+    return _place()[1] > 1
 
 
 def is_primary() -> bool:
     """Whether this process writes the run (process 0; the only one alone)."""
-    return jax.process_index() == 0
+    return _place()[0] == 0
 
 
 def to_host(tree: Any) -> Any:

@@ -73,7 +73,8 @@ def check_backend(name: str) -> None:
 
 
 def resolve_backend(name: str) -> str:
-    """``mjx`` or ``mujoco`` for a backend name (``auto`` decided by JAX's platform)."""
+    """``mjx``, ``mjx-warp`` or ``mujoco`` for a backend name (``auto``: decided by
+    JAX's platform, ``mujoco`` on a CPU and ``mjx`` elsewhere)."""
     check_backend(name)
     if name == "auto":
         return "mujoco" if jax.default_backend() == "cpu" else "mjx"
@@ -105,11 +106,11 @@ def cpu_threads() -> int:
 
 
 def check_warp() -> None:
-    """An ImportError saying how to install Warp, where it is missing."""
+    """A ValueError saying how to install Warp, where it is missing."""
     try:
         import warp  # noqa: F401
-    except ImportError:
-        raise ImportError(
+    except ImportError:  # a ValueError: every command reports it in one line
+        raise ValueError(
             "backend mjx-warp needs NVIDIA Warp: pip install -e '.[warp]' (warp-lang); "
             "or use backend mjx or mujoco"
         ) from None
@@ -282,7 +283,9 @@ class MujocoPhysics:
                     self._randomizer.apply_mujoco(m, params[i])
                 self._step_one(d, m, i, state, time_, out)
 
+        t_wait = time.perf_counter()
         with self._lock:
+            t0 += time.perf_counter() - t_wait  # waiting for its turn is not the physics'
             t_pool = time.perf_counter()
             list(self._pool.map(work, range(len(chunks))))
             self.timing["pool_seconds"] += time.perf_counter() - t_pool

@@ -95,7 +95,7 @@ class TeamWorld:
         if not isinstance(self.physics, physics.MjxPhysics):
             raise ValueError(
                 f"this environment runs on the {self.backend!r} backend; an MJX model "
-                "needs backend='mjx'"
+                "needs backend='mjx' (or 'mjx-warp')"
             )
         return self.physics
 

@@ -80,8 +80,9 @@ def _policy(run_dir: Path) -> dict:
 @pytest.mark.slow
 def test_two_processes_train_and_resume_as_one_process_of_two_devices(tmp_path):
     """Two processes (one device each) train an iteration, stop, and resume to
-    the second: the same parameters and metrics, to the bit, as one process of
-    two devices training both iterations; process 0 alone writes and prints."""
+    the second: the same parameters and metrics (identical when measured; 1e-6
+    allowed) as one process of two devices training both iterations; process
+    0 alone writes and prints."""
     two, one = tmp_path / "two", tmp_path / "one"
     # Stopped by a time limit (agreed by both) after iteration 1 of 2, so the
     # noise schedule, a fraction of num_iterations, is the one-process run's.

@@ -84,11 +84,7 @@ def test_a_resume_on_a_full_disk_is_one_line_and_changes_nothing(finished, tmp_p
         run_dir = disk / "run"
         shutil.copytree(finished, run_dir)
         before = (run_dir / "config.json").read_text()
-        filler = disk / "filler"
-        with filler.open("wb") as f, contextlib.suppress(OSError):
-            while True:
-                f.write(b"\0" * 65536)
-                f.flush()
+        _fill(disk)
         with pytest.raises(SystemExit, match="error: could not write .*No space left on device"):
             train_cli.main(["--resume", str(run_dir), "--num_iterations", "3", "--no-progress"])
         assert (run_dir / "config.json").read_text() == before  # atomic: the old one whole
@@ -96,7 +92,9 @@ def test_a_resume_on_a_full_disk_is_one_line_and_changes_nothing(finished, tmp_p
 
 
 def _fill(disk: Path) -> None:
-    with (disk / "filler").open("wb") as f, contextlib.suppress(OSError):
+    """Fills ``disk`` to the last byte.  The close's flush of what did not fit
+    fails too (the test once died of that ENOSPC): both are expected."""
+    with contextlib.suppress(OSError), (disk / "filler").open("wb") as f:
         while True:
             f.write(b"\0" * 65536)
             f.flush()

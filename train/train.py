@@ -93,8 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", action="append", default=[], metavar="NAME=VALUE")
     p.add_argument(
         "--backend", choices=physics.BACKENDS, default=None,
-        help="physics: mjx, mujoco (MuJoCo C on every core) or auto (mujoco on a CPU, "
-        "mjx on an accelerator; the default)",
+        help="physics: mjx, mjx-warp (MJX through Warp, flat scenarios), mujoco (MuJoCo C on "
+        "every core) or auto (mujoco on a CPU, mjx on an accelerator; the default)",
     )  # fmt: skip
     p.add_argument("--hidden", default=None, help="network widths, e.g. 128,256,256")
     p.add_argument(
@@ -371,7 +371,8 @@ def _run(
         return {}
     except runner.TrainingInterrupted as e:
         _say(str(e), file=sys.stderr, flush=True)
-        _leave_distributed()
+        if not e.abandoned:  # an agreed stop: every process reaches the parting
+            _leave_distributed()
         if (not e.abandoned and e.signum == signal.SIGINT  # SIGTERM: asked to end, so end
                 and distributed.is_primary()):  # fmt: skip
             _final_eval(run_dir, final_eval)
@@ -389,6 +390,14 @@ def _run(
         )
     _final_eval(run_dir, final_eval)
     return last
+
+
+def _check_same_run(env, cfg: TrainConfig, time_limit) -> None:
+    """Every process trains the same thing, to the same limit (one line if not)."""
+    try:
+        distributed.check_same("the run's config", repr((env.config, cfg, time_limit)))
+    except RuntimeError as e:
+        raise SystemExit(f"error: {e}") from None
 
 
 def _leave_distributed() -> None:
@@ -432,8 +441,9 @@ def main(argv: list[str] | None = None) -> dict:
                 args.final_eval if args.final_eval is not None
                 else runner.load_run_info(args.resume).get("final_eval_episodes", 0)
             )  # fmt: skip
-            distributed.check_same("the run's config", repr((env.config, train_cfg)))
-            return _run(env, train_cfg, args.resume, True, args, _time_limit(args.time_limit),
+            time_limit = _time_limit(args.time_limit)
+            _check_same_run(env, train_cfg, time_limit)
+            return _run(env, train_cfg, args.resume, True, args, time_limit,
                         final_eval=final_eval, notes=notes)  # fmt: skip
 
         file_cfg = _read_config(args.config or "cpu")
@@ -485,10 +495,7 @@ def main(argv: list[str] | None = None) -> dict:
             init = runner.WarmStart.of(init_from, reset_std=args.init_std)
     except (ValueError, TypeError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
-    try:
-        distributed.check_same("the run's config", repr((env.config, train_cfg)))
-    except RuntimeError as e:
-        raise SystemExit(f"error: {e}") from None
+    _check_same_run(env, train_cfg, time_limit)
 
     run_dir = (
         args.run_dir
@@ -509,11 +516,14 @@ if __name__ == "__main__":
     _checkpoint.KEEP_QUIET_AFTER_FAILURE = True  # see _exit_now_if_main
     try:
         main(sys.argv[1:])
-    except KeyboardInterrupt:  # Ctrl-C before the run owns its directory (building the env)
-        print("interrupted before training started: nothing was trained", file=sys.stderr)
-        raise SystemExit(130) from None
     except BaseException as e:
+        interrupted = isinstance(e, KeyboardInterrupt)
+        if interrupted:  # Ctrl-C before the run owns its directory (building the env)
+            print("interrupted before training started: nothing was trained", file=sys.stderr)
+            e = SystemExit(130)
         if not distributed.is_multiprocess():
+            if interrupted:
+                raise e from None
             raise
         # One of several processes ends in an error: at once, not through the
         # interpreter's exit, whose shutdown barrier would wait minutes for

@@ -595,139 +595,188 @@ def _train(
         init_from.check(env, cfg, trainer)
     primary = distributed.is_primary()  # the one process that writes the run
     if primary:
-        # On resume too: config.json records what the run continues with.
-        save_config(run_dir, env.config, cfg, run_info)
-        for note in notes:
-            print(note, flush=True)
-        if not resume:  # a fresh run's own record only (not one left by a refused start)
-            (run_dir / INIT_FILE).unlink(missing_ok=True)
-            if init_from is not None:
-                init_from.record(run_dir)
-                print(f"fine-tuning: {init_from.describe()}", flush=True)
-        if resume:  # before the manager lists the steps: a damaged one is moved aside
-            for bad, why in checkpoint.set_aside_damaged(run_dir / CHECKPOINT_DIR):
-                print(f"warning: checkpoint {bad.name} is damaged ({why}), moved to {bad}; "
-                      "resuming from the newest intact one", flush=True)  # fmt: skip
+        _record_start(run_dir, env, cfg, resume, init_from, notes, run_info)
     if resume:  # the others list the checkpoints once process 0 has set any aside
         distributed.any_process(False)
     mgr = None
     if primary or resume:  # the others read a checkpoint to resume, and write none
         mgr = checkpoint.manager(run_dir / CHECKPOINT_DIR, cfg.keep_checkpoints, create=primary)
     try:
-        state = trainer.init(jax.random.PRNGKey(cfg.seed))
-        # The iteration is compiled for a fresh state's layout whatever the
-        # run starts from: a restored state's device-committed arrays would
-        # lower to a program that differs in its input annotations, so a
-        # resume missed the persistent compilation cache a fresh run of the
-        # same config filled (under MJX on 2 busy cores: 83 s of compiling
-        # where the cache gives 26 s).
-        template = jax.tree.map(
-            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding,
-                                           weak_type=x.weak_type),
-            state,
-        )  # fmt: skip
-        if resume:
-            state = trainer.shard(checkpoint.restore(mgr, env, state))
-            if not primary:
-                mgr.close()
-                mgr = None
-        elif init_from is not None:
-            state = trainer.shard(init_from.apply(state))
-        start = int(state.iteration)
-        if resume and primary:
-            truncate_metrics(run_dir, start)
-            print(f"resuming {run_dir} from checkpoint {start} (of {cfg.num_iterations} "
-                  "iterations)", flush=True)  # fmt: skip
-        if progress and primary:
-            print(f"compiling the training iteration ({env.backend} physics; about 10-90 s "
-                  "on a CPU)...", flush=True)  # fmt: skip
-        t0 = time.perf_counter()
-        compiled = compile_iteration(trainer, template, env)
-        compile_s = time.perf_counter() - t0
+        state, compiled, t0, compile_s = _first_state(trainer, env, cfg, run_dir, mgr, resume,
+                                                  init_from, progress and primary)  # fmt: skip
+        if resume and not primary:
+            mgr.close()
+            mgr = None
     except BaseException:
         if mgr is not None:
             mgr.close()  # an open manager left to the interpreter's exit dies in tracebacks
         raise
+    return _loop(env, cfg, run_dir, mgr, state, compiled, compile_s, t0, resume, progress,
+                 time_limit_s, stop)  # fmt: skip
 
+
+def _record_start(run_dir, env, cfg, resume, init_from, notes, run_info) -> None:
+    """What a start writes before training (process 0): config.json, the
+    warm start's record, damaged checkpoints moved aside; and its notes."""
+    # On resume too: config.json records what the run continues with.
+    save_config(run_dir, env.config, cfg, run_info)
+    for note in notes:
+        print(note, flush=True)
+    if not resume:  # a fresh run's own record only (not one left by a refused start)
+        (run_dir / INIT_FILE).unlink(missing_ok=True)
+        if init_from is not None:
+            init_from.record(run_dir)
+            print(f"fine-tuning: {init_from.describe()}", flush=True)
+    if resume:  # before the manager lists the steps: a damaged one is moved aside
+        for bad, why in checkpoint.set_aside_damaged(run_dir / CHECKPOINT_DIR):
+            print(f"warning: checkpoint {bad.name} is damaged ({why}), moved to {bad}; "
+                  "resuming from the newest intact one", flush=True)  # fmt: skip
+
+
+def _first_state(trainer, env, cfg, run_dir, mgr, resume, init_from, say: bool):
+    """The state the loop starts from (fresh, restored or warm-started) and the
+    compiled iteration: ``(state, compiled, when compiling began, its seconds)``."""
+    state = trainer.init(jax.random.PRNGKey(cfg.seed))
+    # The iteration is compiled for a fresh state's layout whatever the
+    # run starts from: a restored state's device-committed arrays would
+    # lower to a program that differs in its input annotations, so a
+    # resume missed the persistent compilation cache a fresh run of the
+    # same config filled (under MJX on 2 busy cores: 83 s of compiling
+    # where the cache gives 26 s).
+    template = jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding,
+                                       weak_type=x.weak_type),
+        state,
+    )  # fmt: skip
+    if resume:
+        state = trainer.shard(checkpoint.restore(mgr, env, state))
+    elif init_from is not None:
+        state = trainer.shard(init_from.apply(state))
+    start = int(state.iteration)
+    if resume and distributed.is_primary():
+        truncate_metrics(run_dir, start)
+        print(f"resuming {run_dir} from checkpoint {start} (of {cfg.num_iterations} "
+              "iterations)", flush=True)  # fmt: skip
+    if say:
+        print(f"compiling the training iteration ({env.backend} physics; about 10-90 s "
+              "on a CPU)...", flush=True)  # fmt: skip
+    t0 = time.perf_counter()
+    compiled = compile_iteration(trainer, template, env)
+    return state, compiled, t0, time.perf_counter() - t0
+
+
+class _Window:
+    """The speed of the iterations since the last logged one (and, under MuJoCo
+    C, the share of that time its callback stepped the physics)."""
+
+    def __init__(self, env):
+        self.timing = getattr(getattr(env, "physics", None), "timing", None)
+        self._restart()
+
+    def _restart(self):
+        self.start, self.steps = time.perf_counter(), 0
+        self.physics = self.timing["seconds"] if self.timing else 0.0
+
+    def fields(self) -> dict[str, float]:
+        elapsed = max(time.perf_counter() - self.start, 1e-9)
+        out = {"perf/steps_per_s": self.steps / elapsed}
+        if self.timing:
+            out["perf/physics_fraction"] = (self.timing["seconds"] - self.physics) / elapsed
+        self._restart()
+        return out
+
+
+def _agree_on_stopping(stop, stopping: bool, out_of_time: bool) -> tuple[bool, bool]:
+    """Across processes, every one stops after the same iteration (alone: as given)."""
+    if not distributed.is_multiprocess():
+        return stopping, out_of_time
+    stopping, out_of_time = distributed.any_process(stopping, out_of_time)
+    if stopping and stop.signum is None:  # asked of another process
+        stop.signum = signal.SIGTERM
+    return stopping, out_of_time
+
+
+def _process_lost(e: Exception, mgr, run_dir: Path) -> ProcessLost:
+    """A peer died or was killed: the collective that waited on it failed
+    (gloo at once, on a closed connection).  What is kept, in a line."""
+    why = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), type(e).__name__)
+    kept = (f"checkpoint {mgr.latest_step()} in {run_dir / CHECKPOINT_DIR}" if mgr
+            else f"process 0's checkpoints in {run_dir / CHECKPOINT_DIR}")  # fmt: skip
+    return ProcessLost(
+        f"another process of this distributed run is gone, or failed ({why[:200]}; its own "
+        f"log says why); stopped. Kept: {kept}; resume with --resume {run_dir} on every host"
+    )
+
+
+def _save(run_dir, mgr, env, state, done_it: int) -> None:
+    """The policy, then the checkpoint.  The small policy first: on a full disk
+    it may fit where the checkpoint does not.  Every process takes part in a
+    checkpoint (they gather the environments' shares); process 0 writes."""
+    if distributed.is_primary():
+        _write(run_dir, mgr, POLICY_FILE, export_policy, run_dir, state)
+    _write(run_dir, mgr, f"checkpoint {done_it}", checkpoint.save, mgr, env, state)
+
+
+def _log(run_dir, mgr, writer, cfg, done_it: int, metrics, perf: dict) -> dict[str, Any]:
+    """One logged iteration: its metrics on the host, checked, written (by the
+    writer, process 0); returns them."""
+    host = _host(metrics)
+    host.update({"iteration": done_it, "env_steps": done_it * cfg.env_steps_per_iteration})
+    host.update(perf)
+    if not math.isfinite(host["loss/total"]):  # the same on every process
+        kept = mgr.latest_step() if mgr is not None else "process 0's latest"
+        raise TrainingDiverged(
+            f"non-finite loss at iteration {done_it}; the latest good checkpoint "
+            f"is {kept} in {run_dir / CHECKPOINT_DIR}"
+        )
+    if writer is not None:
+        _write(run_dir, mgr, METRICS_FILE, writer.write, done_it, host)
+    return host
+
+
+def _loop(env, cfg, run_dir, mgr, state, compiled, compile_s, t0, resume, progress,
+          time_limit_s, stop) -> dict[str, Any]:  # fmt: skip
+    primary = distributed.is_primary()
+    start = int(state.iteration)
     writer = MetricWriter(run_dir, purge_step=start + 1 if resume else None) if primary else None
     bar = tqdm(
         total=cfg.num_iterations, initial=start, disable=not (progress and primary), unit="it",
         desc=f"{cfg.layout} {env.config.name}", dynamic_ncols=True,
     )  # fmt: skip
     last: dict[str, Any] = {}
-    window_start, window_steps = time.perf_counter(), 0
-    # MuJoCo C counts the seconds its callback steps the physics.
-    physics_timing = getattr(getattr(env, "physics", None), "timing", None)
-    window_physics = physics_timing["seconds"] if physics_timing else 0.0
+    window = _Window(env)
     train_start = time.perf_counter()
     try:
         for it in range(start, cfg.num_iterations):
             state, metrics = compiled(state)
-            window_steps += cfg.env_steps_per_iteration
+            window.steps += cfg.env_steps_per_iteration
             done_it = it + 1
             out_of_time = (
                 time_limit_s is not None and time.perf_counter() - train_start > time_limit_s
             )
             # Read once: a signal landing later in this iteration is seen by the next one,
             # so a stop always comes with its checkpoint.
-            stopping = stop.signum is not None
-            if distributed.is_multiprocess():  # every process stops after the same iteration
-                stopping, out_of_time = distributed.any_process(stopping, out_of_time)
-                if stopping and stop.signum is None:  # asked of another process
-                    stop.signum = signal.SIGTERM
+            stopping, out_of_time = _agree_on_stopping(stop, stop.signum is not None, out_of_time)
             last_one = done_it == cfg.num_iterations or out_of_time or stopping
             if done_it % cfg.log_every == 0 or last_one:
-                host = _host(metrics)
-                elapsed = time.perf_counter() - window_start
-                host.update(
-                    {
-                        "iteration": done_it,
-                        "env_steps": done_it * cfg.env_steps_per_iteration,
-                        "perf/steps_per_s": window_steps / max(elapsed, 1e-9),
-                        "perf/compile_s": compile_s,
-                        "perf/wall_s": time.perf_counter() - t0,
-                    }
-                )
-                if physics_timing:
-                    spent = physics_timing["seconds"] - window_physics
-                    host["perf/physics_fraction"] = spent / max(elapsed, 1e-9)
-                    window_physics = physics_timing["seconds"]
-                window_start, window_steps = time.perf_counter(), 0
-                if not math.isfinite(host["loss/total"]):  # the same on every process
-                    kept = mgr.latest_step() if mgr is not None else "process 0's latest"
-                    raise TrainingDiverged(
-                        f"non-finite loss at iteration {done_it}; the latest good checkpoint "
-                        f"is {kept} in {run_dir / CHECKPOINT_DIR}"
-                    )
-                if writer is not None:
-                    _write(run_dir, mgr, METRICS_FILE, writer.write, done_it, host)
-                last = host
-                bar.set_postfix(progress_fields(host), refresh=False)
+                perf = {**window.fields(), "perf/compile_s": compile_s,
+                        "perf/wall_s": time.perf_counter() - t0}  # fmt: skip
+                last = _log(run_dir, mgr, writer, cfg, done_it, metrics, perf)
+                bar.set_postfix(progress_fields(last), refresh=False)
             if done_it % cfg.checkpoint_every == 0 or last_one:
-                # The small policy first: on a full disk it may fit where the
-                # checkpoint does not.  (Every process takes part in a checkpoint:
-                # process 0 gathers the environments' shares, then writes.)
-                if primary:
-                    _write(run_dir, mgr, POLICY_FILE, export_policy, run_dir, state)
-                _write(run_dir, mgr, f"checkpoint {done_it}", checkpoint.save, mgr, env, state)
+                _save(run_dir, mgr, env, state, done_it)
             bar.update(1)
             if stopping:
                 break
             if out_of_time:
-                bar.write(f"time limit of {time_limit_s:.0f} s reached after {done_it} iterations")
+                if primary:
+                    bar.write(f"time limit of {time_limit_s or 0:.0f} s reached after {done_it} "
+                              "iterations")  # fmt: skip
                 break
     except jax.errors.JaxRuntimeError as e:
         if not distributed.is_multiprocess():
             raise
-        # A peer died or was killed: the collective that waited on it fails
-        # (gloo at once, on a closed connection).  Say what is kept, in a line.
-        why = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), type(e).__name__)
-        kept = (f"checkpoint {mgr.latest_step()} in {run_dir / CHECKPOINT_DIR}" if mgr
-                else f"process 0's checkpoints in {run_dir / CHECKPOINT_DIR}")  # fmt: skip
-        raise ProcessLost(
-            f"another process of this distributed run is gone ({why[:200]}); stopped. Kept: "
-            f"{kept}; resume with --resume {run_dir} on every host"
-        ) from None
+        raise _process_lost(e, mgr, run_dir) from None
     except KeyboardInterrupt:  # a third Ctrl-C: stop now, say what is kept
         bar.close()
         raise TrainingInterrupted(

@@ -111,11 +111,29 @@ def mesh_for(num_envs: int) -> Mesh:
 def _placeable(x):
     """``x`` as ``jax.device_put`` takes it onto a sharding that spans processes:
     a host array (a typed PRNG key as its key data, wrapped again after)."""
-    if jax.process_count() == 1 or not isinstance(x, jax.Array):
-        return x, None
+    if jax.process_count() == 1 or not isinstance(x, jax.Array) or not x.is_fully_addressable:
+        return x, None  # (an array that spans processes is placed already)
     if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
         return np.asarray(jax.random.key_data(x)), jax.random.key_impl(x)
     return np.asarray(x), None
+
+
+def _check_batch_fits(env: Any, num_envs: int, num_devices: int) -> None:
+    """A ValueError where the physics cannot hold the batch: Warp's contact
+    buffers are sized up front, and belong to the whole batch."""
+    max_batch = getattr(getattr(env, "physics", None), "max_batch", None)
+    if max_batch is None:
+        return
+    if num_envs > max_batch:
+        raise ValueError(
+            f"num_envs={num_envs} is more than the {max_batch} environments the "
+            f"{env.backend} physics has contact buffers for (quadteam.physics.WARP_MAX_ENVS)"
+        )
+    if num_devices > 1:
+        raise ValueError(
+            f"the {env.backend} physics trains on one device ({num_devices} here): its contact "
+            "buffers belong to the whole batch; use backend mjx to split a batch over devices"
+        )
 
 
 def clip_grads(grads: dict, max_norm: float, per_tree_axis: bool) -> tuple[dict, jax.Array]:
@@ -207,14 +225,9 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
     # it inside the jitted iteration and checkpoints carry it.
     optimizer = optax.inject_hyperparams(optax.adam)(learning_rate=cfg.learning_rate)
     adaptive_lr = cfg.learning_rate_schedule == "adaptive"
-    max_batch = getattr(getattr(env, "physics", None), "max_batch", None)
-    if max_batch is not None and cfg.num_envs > max_batch:  # Warp's contact buffers
-        raise ValueError(
-            f"num_envs={cfg.num_envs} is more than the {max_batch} environments the "
-            f"{env.backend} physics has contact buffers for (quadteam.physics.WARP_MAX_ENVS)"
-        )
     mesh = mesh_for(cfg.num_envs)
     num_devices = mesh.devices.size
+    _check_batch_fits(env, cfg.num_envs, num_devices)
     per_device = cfg.num_envs // num_devices
     samples_per_device = per_device * cfg.unroll_length
     if samples_per_device % cfg.num_minibatches:

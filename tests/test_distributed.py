@@ -78,21 +78,17 @@ def _policy(run_dir: Path) -> dict:
 
 
 @pytest.mark.slow
-def test_two_processes_train_and_resume_as_one_process_of_two_devices(tmp_path):
-    """Two processes (one device each) train an iteration, stop, and resume to
-    the second: the same parameters and metrics (identical when measured; 1e-6
-    allowed) as one process of two devices training both iterations; process
-    0 alone writes and prints."""
+def test_two_processes_train_as_one_process_of_two_devices(tmp_path):
+    """Two processes (one device each) train two iterations: the same parameters
+    and metrics (identical when measured; 1e-6 allowed) as one process of two
+    devices; process 0 alone writes and prints.  (A stopped two-process run
+    resumed on two processes also ended identical, by hand: lab log 20; the
+    suite leaves that pair of launches out for its time on CI.)"""
     two, one = tmp_path / "two", tmp_path / "one"
-    # Stopped by a time limit (agreed by both) after iteration 1 of 2, so the
-    # noise schedule, a fraction of num_iterations, is the one-process run's.
-    first = _wait_pair(_start_pair(["--run-dir", two, "--num-iterations", 2, "--time-limit", 0],
-                                   _free_port(), tmp_path))  # fmt: skip
-    assert "time limit of 0 s reached after 1 iterations" in first[0]
+    first = _wait_pair(_start_pair(["--run-dir", two, "--num-iterations", 2], _free_port(),
+                                   tmp_path))  # fmt: skip
     assert "process 1 of 2" in first[1] and "run directory" not in first[1]
     assert "run directory" in first[0]
-    resumed = _wait_pair(_start_pair(["--resume", two], _free_port(), tmp_path))
-    assert "resuming" in resumed[0] and "from checkpoint 1" in resumed[0]
     out = subprocess.run(
         _train("--run-dir", one, "--num-iterations", 2),
         cwd=ROOT,

@@ -110,6 +110,12 @@ def measure_env(env: TeamEnv, batch: int, steps: int, seed: int = 0, repeats: in
     }
 
 
+def _reset_batch(env: TeamEnv, batch: int):
+    """``batch`` fresh states, reset in one compiled call (run op by op, an MJX
+    reset compiled some 270 small programs: 15 s of a 2-core machine)."""
+    return jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), batch))
+
+
 def measure_physics(env: TeamEnv, batch: int, steps: int, repeats: int = 2) -> dict:
     """The physics limit: the simulator alone on the same scene, fixed standing controls.
 
@@ -124,7 +130,7 @@ def measure_physics(env: TeamEnv, batch: int, steps: int, repeats: int = 2) -> d
 
     n_sub = env.config.scene.n_substeps
     model = env.model_at(jp.int32(0), jp.int32(0))
-    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
+    state = _reset_batch(env, batch)
     data = state.data
 
     step_batch = jax.vmap(lambda d: mjx.step(model, d))
@@ -159,7 +165,7 @@ def measure_physics(env: TeamEnv, batch: int, steps: int, repeats: int = 2) -> d
 
 
 def _measure_pool(env: TeamEnv, batch: int, steps: int, repeats: int) -> dict:
-    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
+    state = _reset_batch(env, batch)
     d = jax.device_get(state.data)
     args = [np.asarray(getattr(d, k)) for k in ("qpos", "qvel", "act", "ctrl", "qacc_warmstart")]
     time_, level, variant = np.asarray(d.time), np.zeros(batch, int), np.zeros(batch, int)

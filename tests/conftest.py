@@ -10,6 +10,22 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/toy_env.py
 
+
+def _jaxlib_knows(flag: str) -> bool:
+    """Whether this jaxlib's XLA defines ``flag`` (its name is in one of the
+    shared libraries; found without starting JAX, which reads XLA_FLAGS once)."""
+    import importlib.util
+    import mmap
+
+    spec = importlib.util.find_spec("jaxlib")
+    for folder in spec.submodule_search_locations if spec else ():
+        for lib in sorted(Path(folder).glob("*.so"), key=lambda p: -p.stat().st_size):
+            with lib.open("rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as m:
+                if m.find(flag.encode()) >= 0:
+                    return True
+    return False
+
+
 # XLA flags for the suite, added to the caller's (the Makefile sets the
 # first).  The suite's cost is compiling, not running: with the CPU backend's
 # LLVM optimisation off an MJX step compiles in about half the time (53 s ->
@@ -17,11 +33,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/toy_env.py
 # do not notice.  The programs (HLO) are the same; only the machine code is
 # less optimised, so results agree with the default build to float rounding.
 # QUADTEAM_TEST_XLA_OPT=1 keeps the default optimisation.
+#
+# The CPU backend's newer code generators cost compile time too: with its
+# MLIR fusion emitters and its XNNPACK fusions off (the older elemental
+# emitter instead), the flat MJX step compiled in 6.8 s instead of 12.5 s and
+# the terrain step in 10.3 s instead of 17.4 s, and both ran as fast.  Those
+# two flags are added only where this jaxlib knows them: XLA aborts the
+# process on an unknown flag.
 SUITE_XLA_FLAGS = ["--xla_cpu_enable_concurrency_optimized_scheduler=false"]
 if os.environ.get("QUADTEAM_TEST_XLA_OPT") != "1":
     SUITE_XLA_FLAGS += [
         "--xla_backend_optimization_level=0",
         "--xla_llvm_disable_expensive_passes=true",
+    ]
+    SUITE_XLA_FLAGS += [
+        f"--{name}=false"
+        for name in ("xla_cpu_use_fusion_emitters", "xla_cpu_use_xnnpack")
+        if _jaxlib_knows(name)
     ]
 _flags = os.environ.get("XLA_FLAGS", "").split()
 os.environ["XLA_FLAGS"] = " ".join(_flags + [f for f in SUITE_XLA_FLAGS if f not in _flags])

@@ -56,8 +56,8 @@ def _start_pair(args, port: int, log_dir: Path) -> list[tuple[subprocess.Popen, 
     return procs
 
 
-def _wait_pair(procs, limit_s: float = 900) -> list[str]:
-    """Each process's output once both have ended (the limit only guards a hang)."""
+def _wait_all(procs, limit_s: float = 900) -> list[str]:
+    """Each process's output once all have ended (the limit only guards a hang)."""
     out = []
     for p, log in procs:
         try:
@@ -65,7 +65,7 @@ def _wait_pair(procs, limit_s: float = 900) -> list[str]:
         except subprocess.TimeoutExpired:
             for q, _ in procs:
                 q.kill()
-            pytest.fail(f"a process of the pair hung:\n{log.read_text()[-3000:]}")
+            pytest.fail(f"a process hung:\n{log.read_text()[-3000:]}")
         out.append(log.read_text())
     for (p, _), text in zip(procs, out, strict=True):
         assert p.returncode == 0, text[-3000:]
@@ -85,19 +85,15 @@ def test_two_processes_train_as_one_process_of_two_devices(tmp_path):
     resumed on two processes also ended identical, by hand: lab log 20; the
     suite leaves that pair of launches out for its time on CI.)"""
     two, one = tmp_path / "two", tmp_path / "one"
-    first = _wait_pair(_start_pair(["--run-dir", two, "--num-iterations", 2], _free_port(),
-                                   tmp_path))  # fmt: skip
+    # All three processes at once: each spends much of its time starting up
+    # on one core, so side by side the test takes about half as long.
+    pair = _start_pair(["--run-dir", two, "--num-iterations", 2], _free_port(), tmp_path)
+    with (tmp_path / "alone.log").open("w") as f:
+        alone = subprocess.Popen(_train("--run-dir", one, "--num-iterations", 2), cwd=ROOT,
+                                 env=_env(devices=2), stdout=f, stderr=subprocess.STDOUT)  # fmt: skip
+    first = _wait_all([*pair, (alone, tmp_path / "alone.log")])
     assert "process 1 of 2" in first[1] and "run directory" not in first[1]
     assert "run directory" in first[0]
-    out = subprocess.run(
-        _train("--run-dir", one, "--num-iterations", 2),
-        cwd=ROOT,
-        env=_env(devices=2),
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
 
     a, b = _policy(two), _policy(one)
     assert int(a["iteration"]) == int(b["iteration"]) == 2

@@ -89,8 +89,9 @@ def test_two_processes_train_as_one_process_of_two_devices(tmp_path):
     # on one core, so side by side the test takes about half as long.
     pair = _start_pair(["--run-dir", two, "--num-iterations", 2], _free_port(), tmp_path)
     with (tmp_path / "alone.log").open("w") as f:
-        alone = subprocess.Popen(_train("--run-dir", one, "--num-iterations", 2), cwd=ROOT,
-                                 env=_env(devices=2), stdout=f, stderr=subprocess.STDOUT)  # fmt: skip
+        cmd = _train("--run-dir", one, "--num-iterations", 2)
+        alone = subprocess.Popen(cmd, cwd=ROOT, env=_env(devices=2), stdout=f,
+                                 stderr=subprocess.STDOUT)  # fmt: skip
     first = _wait_all([*pair, (alone, tmp_path / "alone.log")])
     assert "process 1 of 2" in first[1] and "run directory" not in first[1]
     assert "run directory" in first[0]

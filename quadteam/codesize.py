@@ -21,8 +21,7 @@ ROOTS = ("quadteam", "train")
 # path:name -> lines when the ratchet was set (2026-12-18); may only fall.
 KNOWN_LARGER = {
     "quadteam/env.py:TeamEnv": 250,
-    "quadteam/ppo/train.py:make_train": 218,
-    "train/train.py:main": 102,
+    "train/train.py:main": 100,
     "quadteam/evaluate.py:evaluate": 96,
     "quadteam/benchmark.py:main": 87,
     "quadteam/randomize.py:__init__": 82,

@@ -224,59 +224,11 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
     # The rate lives in the optimizer state, so the adaptive schedule can move
     # it inside the jitted iteration and checkpoints carry it.
     optimizer = optax.inject_hyperparams(optax.adam)(learning_rate=cfg.learning_rate)
-    adaptive_lr = cfg.learning_rate_schedule == "adaptive"
     mesh = mesh_for(cfg.num_envs)
     num_devices = mesh.devices.size
     _check_batch_fits(env, cfg.num_envs, num_devices)
-    per_device = cfg.num_envs // num_devices
-    samples_per_device = per_device * cfg.unroll_length
-    if samples_per_device % cfg.num_minibatches:
-        raise ValueError(
-            f"num_envs / devices x unroll_length = {samples_per_device} must be a multiple of "
-            f"num_minibatches={cfg.num_minibatches}"
-        )
-    batch_sharding = NamedSharding(mesh, PartitionSpec("batch"))
-    replicated = NamedSharding(mesh, PartitionSpec())
-    per_agent_clip = LAYOUT_REGISTRY[cfg.layout].per_agent_trees
-    num_levels = env.num_levels  # the environment's contract: quadteam.contract.TrainableEnv
-    schedule = env.curriculum  # None for an environment without terrain levels
-    if schedule is not None and not schedule.is_scheduled(cfg.curriculum_every):
-        schedule = None
-
-    def placed(state: TrainState, put) -> TrainState:
-        # The environments split over the devices, the rest replicated.
-        whole = ("params", "opt_state", "normalizer", "key", "iteration")
-        split = ("env_state", "episodes")
-        fields = {f: jax.tree.map(lambda x: put(x, replicated), getattr(state, f)) for f in whole}
-        fields.update({f: jax.tree.map(lambda x: put(x, batch_sharding), getattr(state, f))
-                       for f in split})  # fmt: skip
-        return state.replace(**fields)
-
-    def shard(state: TrainState) -> TrainState:
-        def put(x, sharding):
-            host, impl = _placeable(x)
-            out = jax.device_put(host, sharding)
-            return out if impl is None else jax.random.wrap_key_data(out, impl=impl)
-
-        return placed(state, put)
-
-    def init(key: jax.Array) -> TrainState:
-        key, key_params, key_envs = jax.random.split(key, 3)
-        params, opt_state = jax.jit(fresh_learners)(key_params)
-        env_keys = jax.random.split(key_envs, cfg.num_envs)
-        env_state = jax.jit(jax.vmap(env.reset))(env_keys)
-        if cfg.random_initial_step:
-            env_state = _spread_episodes(env, env_state, jax.random.fold_in(key_envs, 1))
-        state = TrainState(
-            params=params,
-            opt_state=opt_state,
-            normalizer=init_stats(nets.stats_shape),
-            env_state=env_state,
-            episodes=init_episode_stats(cfg.num_envs),
-            key=key,
-            iteration=jp.zeros((), jp.int32),
-        )
-        return shard(state)
+    samples_per_device = _samples_per_device(cfg, num_devices)
+    place = _Placement(mesh)
 
     def fresh_learners(key: jax.Array):
         # One program, not op by op: run eagerly, the vmapped flax init and
@@ -285,63 +237,73 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         params = nets.init(key)
         return params, optimizer.init(params)
 
-    def loss_fn(params, stats, batch):
-        obs_n = preprocessor(stats, cfg.normalize_observations)(batch["obs"])
-        mean, std = nets.policy(params, obs_n)
-        log_prob = nets.group(gaussian_log_prob(mean, std, batch["action"]))
-        entropy = nets.group(gaussian_entropy(std))
-        values = nets.value(params, obs_n)
-        x = losses.LossInputs(
-            log_prob=log_prob,
-            behaviour_log_prob=batch["log_prob"],
-            advantages=batch["advantages"],
-            values=values,
-            value_targets=batch["targets"],
-            entropy=entropy,
+    def init(key: jax.Array) -> TrainState:
+        key, key_params, key_envs = jax.random.split(key, 3)
+        params, opt_state = jax.jit(fresh_learners)(key_params)
+        env_state = jax.jit(jax.vmap(env.reset))(jax.random.split(key_envs, cfg.num_envs))
+        if cfg.random_initial_step:
+            env_state = _spread_episodes(env, env_state, jax.random.fold_in(key_envs, 1))
+        state = TrainState(params=params, opt_state=opt_state,
+                           normalizer=init_stats(nets.stats_shape), env_state=env_state,
+                           episodes=init_episode_stats(cfg.num_envs), key=key,
+                           iteration=jp.zeros((), jp.int32))  # fmt: skip
+        return place.shard(state)
+
+    update = _Update(nets, optimizer, cfg, samples_per_device)
+    iteration = _iteration_fn(env, cfg, nets, update, _sharded_rollout(env, nets, cfg, mesh),
+                              num_devices)  # fmt: skip
+    # The outputs' layout pinned to the inputs' (a tree prefix), so one
+    # iteration's state is the next one's input as compiled: XLA would leave an
+    # empty field (``act`` of a model without actuator state) replicated, which
+    # a run of several processes refuses.
+    jitted = jax.jit(iteration, donate_argnums=0, out_shardings=(place.layout, place.replicated))
+    return Trainer(init, jitted, place.shard, nets, optimizer.init, cfg)
+
+
+def _samples_per_device(cfg: TrainConfig, num_devices: int) -> int:
+    """Each device's samples an iteration, which the minibatches must divide."""
+    samples = cfg.num_envs // num_devices * cfg.unroll_length
+    if samples % cfg.num_minibatches:
+        raise ValueError(
+            f"num_envs / devices x unroll_length = {samples} must be a multiple of "
+            f"num_minibatches={cfg.num_minibatches}"
         )
-        return losses.ppo_loss(x, cfg.clip_epsilon, cfg.vf_coefficient, cfg.entropy_cost)
+    return samples
 
-    def sgd_step(carry, batch, warming):
-        params, opt_state, stats = carry
-        grads, metrics = jax.grad(loss_fn, has_aux=True)(params, stats, batch)
-        if adaptive_lr:  # from the KL of the policy that acted to the current one
-            old = opt_state.hyperparams["learning_rate"]
-            lr = adapt_learning_rate(old, metrics["loss/approx_kl"], cfg.desired_kl)
-            lr = jp.where(warming, old, lr)
-            hyper = {**opt_state.hyperparams, "learning_rate": lr}
-            opt_state = opt_state._replace(hyperparams=hyper)
-        grads, norm = clip_grads(grads, cfg.max_grad_norm, per_agent_clip)
-        updates, opt_state = optimizer.update(grads, opt_state, params)
-        if cfg.value_warmup_iterations:
-            # The policy holds still while the critic fits.  Adam still sees the
-            # policy's gradients, so its moments are warm (not zero under a
-            # worn-off bias correction, which would make the first real steps
-            # several times too large) when the warm-up ends.
-            held = jax.tree.map(lambda u: jp.where(warming, 0.0, u), updates["policy"])
-            updates = {**updates, "policy": held}
-            if cfg.value_warmup_learning_rate > 0:
-                # Adam's step is linear in its rate: rescaling the update is
-                # Adam at the warm-up's rate, its moments untouched.
-                ratio = cfg.value_warmup_learning_rate / opt_state.hyperparams["learning_rate"]
-                value = jax.tree.map(lambda u: jp.where(warming, u * ratio, u), updates["value"])
-                updates = {**updates, "value": value}
-        params = optax.apply_updates(params, updates)
-        metrics["loss/grad_norm"] = jp.mean(norm)
-        metrics["optimizer/learning_rate"] = opt_state.hyperparams["learning_rate"]
-        return (params, opt_state, stats), metrics
 
-    def epoch(carry, key, data, warming):
-        # data leaves: [D, N_d, ...]; shuffle within each device's share.
-        perm = jax.random.permutation(key, samples_per_device)
-        size = samples_per_device // cfg.num_minibatches
+class _Placement:
+    """Where a :class:`TrainState` lives on ``mesh``: the environments split over
+    its devices, the rest replicated."""
 
-        def minibatch(i):
-            idx = jax.lax.dynamic_slice_in_dim(perm, i * size, size)
-            return jax.tree.map(lambda x: x[:, idx].reshape(-1, *x.shape[2:]), data)
+    WHOLE = ("params", "opt_state", "normalizer", "key", "iteration")
+    SPLIT = ("env_state", "episodes")
 
-        return jax.lax.scan(
-            lambda c, i: sgd_step(c, minibatch(i), warming), carry, jp.arange(cfg.num_minibatches)
-        )
+    def __init__(self, mesh: Mesh):
+        self.batch = NamedSharding(mesh, PartitionSpec("batch"))
+        self.replicated = NamedSharding(mesh, PartitionSpec())
+        self.layout = TrainState(**{f: self.replicated for f in self.WHOLE},
+                                 **{f: self.batch for f in self.SPLIT})  # fmt: skip
+
+    def shard(self, state: TrainState) -> TrainState:
+        """``state`` placed (host arrays and arrays of one process alike)."""
+
+        def put(x, sharding):
+            host, impl = _placeable(x)
+            out = jax.device_put(host, sharding)
+            return out if impl is None else jax.random.wrap_key_data(out, impl=impl)
+
+        fields = {f: jax.tree.map(lambda x: put(x, self.replicated), getattr(state, f))
+                  for f in self.WHOLE}  # fmt: skip
+        fields.update({f: jax.tree.map(lambda x: put(x, self.batch), getattr(state, f))
+                       for f in self.SPLIT})  # fmt: skip
+        return state.replace(**fields)
+
+
+def _sharded_rollout(env: Any, nets: TeamNetworks, cfg: TrainConfig, mesh: Mesh) -> Callable:
+    """``unroll_length`` steps of every environment, each device stepping its own
+    share: ``(params, stats, env_state, episodes, key) -> (env_state, episodes,
+    traj, finished)``."""
+    num_devices = mesh.devices.size
 
     def device_rollout(params, stats, env_state, episodes, key):
         # One device's share of the batch; each device draws its own noise.
@@ -351,7 +313,7 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         return rollout(env, policy, env_state, episodes, key, cfg.unroll_length)
 
     batch, whole, time_batch = PartitionSpec("batch"), PartitionSpec(), PartitionSpec(None, "batch")
-    sharded_rollout = jax.shard_map(
+    return jax.shard_map(
         device_rollout, mesh=mesh, in_specs=(whole, whole, batch, batch, whole),
         out_specs=(batch, batch, time_batch, time_batch),
         # MuJoCo C's pure_callback returns values with no record of the axis
@@ -359,10 +321,102 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         check_vma=False,
     )  # fmt: skip
 
+
+class _Update:
+    """PPO's update of one iteration's data: ``num_epochs`` epochs of
+    ``num_minibatches`` Adam steps on the clipped loss, minibatches cut within
+    each device's share."""
+
+    def __init__(self, nets: TeamNetworks, optimizer, cfg: TrainConfig, samples_per_device: int):
+        self.nets, self.optimizer, self.cfg = nets, optimizer, cfg
+        self.samples_per_device = samples_per_device
+        self.per_agent_clip = LAYOUT_REGISTRY[cfg.layout].per_agent_trees
+
+    def __call__(self, params, opt_state, stats, data, warming, key):
+        """``data`` leaves ``[D, N_d, ...]``; returns the new parameters, the
+        optimizer's state and the steps' metrics ``[epochs, minibatches]``."""
+        (params, opt_state, _), metrics = jax.lax.scan(
+            lambda c, k: self.epoch(c, k, data, warming),
+            (params, opt_state, stats),
+            jax.random.split(key, self.cfg.num_epochs),
+        )
+        return params, opt_state, metrics
+
+    def epoch(self, carry, key, data, warming):
+        # Shuffle within each device's share.
+        perm = jax.random.permutation(key, self.samples_per_device)
+        size = self.samples_per_device // self.cfg.num_minibatches
+
+        def minibatch(i):
+            idx = jax.lax.dynamic_slice_in_dim(perm, i * size, size)
+            return jax.tree.map(lambda x: x[:, idx].reshape(-1, *x.shape[2:]), data)
+
+        return jax.lax.scan(lambda c, i: self.sgd_step(c, minibatch(i), warming), carry,
+                            jp.arange(self.cfg.num_minibatches))  # fmt: skip
+
+    def loss(self, params, stats, batch):
+        cfg, nets = self.cfg, self.nets
+        obs_n = preprocessor(stats, cfg.normalize_observations)(batch["obs"])
+        mean, std = nets.policy(params, obs_n)
+        x = losses.LossInputs(
+            log_prob=nets.group(gaussian_log_prob(mean, std, batch["action"])),
+            behaviour_log_prob=batch["log_prob"],
+            advantages=batch["advantages"],
+            values=nets.value(params, obs_n),
+            value_targets=batch["targets"],
+            entropy=nets.group(gaussian_entropy(std)),
+        )
+        return losses.ppo_loss(x, cfg.clip_epsilon, cfg.vf_coefficient, cfg.entropy_cost)
+
+    def sgd_step(self, carry, batch, warming):
+        params, opt_state, stats = carry
+        cfg = self.cfg
+        grads, metrics = jax.grad(self.loss, has_aux=True)(params, stats, batch)
+        if cfg.learning_rate_schedule == "adaptive":
+            # From the KL of the policy that acted to the current one.
+            old = opt_state.hyperparams["learning_rate"]
+            lr = adapt_learning_rate(old, metrics["loss/approx_kl"], cfg.desired_kl)
+            lr = jp.where(warming, old, lr)
+            hyper = {**opt_state.hyperparams, "learning_rate": lr}
+            opt_state = opt_state._replace(hyperparams=hyper)
+        grads, norm = clip_grads(grads, cfg.max_grad_norm, self.per_agent_clip)
+        updates, opt_state = self.optimizer.update(grads, opt_state, params)
+        if cfg.value_warmup_iterations:
+            updates = self.warming_up(updates, opt_state, warming)
+        params = optax.apply_updates(params, updates)
+        metrics["loss/grad_norm"] = jp.mean(norm)
+        metrics["optimizer/learning_rate"] = opt_state.hyperparams["learning_rate"]
+        return (params, opt_state, stats), metrics
+
+    def warming_up(self, updates, opt_state, warming):
+        """The critic's warm-up: the policy holds still while the critic fits.
+        Adam still sees the policy's gradients, so its moments are warm (not
+        zero under a worn-off bias correction, which would make the first real
+        steps several times too large) when the warm-up ends."""
+        held = jax.tree.map(lambda u: jp.where(warming, 0.0, u), updates["policy"])
+        updates = {**updates, "policy": held}
+        rate = self.cfg.value_warmup_learning_rate
+        if rate > 0:
+            # Adam's step is linear in its rate: rescaling the update is Adam
+            # at the warm-up's rate, its moments untouched.
+            ratio = rate / opt_state.hyperparams["learning_rate"]
+            value = jax.tree.map(lambda u: jp.where(warming, u * ratio, u), updates["value"])
+            updates = {**updates, "value": value}
+        return updates
+
+
+def _iteration_fn(env, cfg: TrainConfig, nets: TeamNetworks, update: _Update,
+                  sharded_rollout: Callable, num_devices: int) -> Callable:  # fmt: skip
+    """One PPO iteration, ``state -> (state, metrics)``, not yet jitted."""
+    num_levels = env.num_levels  # the environment's contract: quadteam.contract.TrainableEnv
+    schedule = env.curriculum  # None for an environment without terrain levels
+    if schedule is not None and not schedule.is_scheduled(cfg.curriculum_every):
+        schedule = None
+
     def to_device_major(x):
         # [T, B, ...] -> [D, (B/D) * T, ...]: each device's samples stay on it.
         x = jp.swapaxes(x, 0, 1)  # [B, T, ...]
-        return x.reshape(num_devices, samples_per_device, *x.shape[2:])
+        return x.reshape(num_devices, update.samples_per_device, *x.shape[2:])
 
     def iteration(state: TrainState) -> tuple[TrainState, dict]:
         key, key_roll, key_sgd = jax.random.split(state.key, 3)
@@ -371,7 +425,6 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
             level = schedule.scheduled_level(state.iteration, cfg.curriculum_every)
             env_state = jax.vmap(env.set_level, in_axes=(0, None))(env_state, level)
         stats = state.normalizer
-        prep = preprocessor(stats, cfg.normalize_observations)
         # The noise schedule: the policy acts, and is updated, under this
         # iteration's ceiling on its std (a no-op when it is off).
         ceiling = std_ceiling(state.iteration, cfg)
@@ -379,28 +432,12 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         env_state, episodes, traj, finished = sharded_rollout(
             state.params, stats, env_state, state.episodes, key_roll
         )
-        values = nets.value(state.params, prep(traj.obs))  # [T, B, G]
-        bootstrap = nets.value(state.params, prep(env_state.obs))  # [B, G]
-        termination = traj.done * (1.0 - traj.truncation)
-        targets, advantages = losses.compute_gae(
-            traj.truncation, termination, traj.reward * cfg.reward_scaling, values, bootstrap,
-            cfg.gae_lambda, cfg.discount,
-        )  # fmt: skip
-
-        data = {
-            "obs": traj.obs,
-            "action": traj.action,
-            "log_prob": traj.log_prob,
-            "advantages": advantages,
-            "targets": targets,
-        }
-        data = jax.tree.map(to_device_major, data)
+        data, values, targets = _ppo_data(nets, cfg, state.params, stats, traj, env_state)
         warming = state.iteration < cfg.value_warmup_iterations
-        (params, opt_state, _), sgd_metrics = jax.lax.scan(
-            lambda c, k: epoch(c, k, data, warming),
-            (state.params, state.opt_state, stats),
-            jax.random.split(key_sgd, cfg.num_epochs),
-        )
+        params, opt_state, sgd_metrics = update(
+            state.params, state.opt_state, stats, jax.tree.map(to_device_major, data), warming,
+            key_sgd,
+        )  # fmt: skip
         normalizer = state.normalizer
         if cfg.normalize_observations:
             normalizer = update_stats(normalizer, traj.obs.reshape(-1, *nets.stats_shape))
@@ -413,24 +450,29 @@ def make_train(env: Any, cfg: TrainConfig) -> Trainer:
         metrics["policy/std_ceiling"] = jp.minimum(ceiling, 1e9)  # JSON has no inf
         new_state = TrainState(
             params=cap_std(params, std_ceiling(state.iteration + 1, cfg)),
-            opt_state=opt_state,
-            normalizer=normalizer,
-            env_state=env_state,
-            episodes=episodes,
-            key=key,
-            iteration=state.iteration + 1,
-        )
+            opt_state=opt_state, normalizer=normalizer, env_state=env_state,
+            episodes=episodes, key=key, iteration=state.iteration + 1,
+        )  # fmt: skip
         return new_state, metrics
 
-    # The outputs' layout pinned to the inputs' (a tree prefix), so one
-    # iteration's state is the next one's input as compiled: XLA would leave an
-    # empty field (``act`` of a model without actuator state) replicated, which
-    # a run of several processes refuses.
-    layout = TrainState(params=replicated, opt_state=replicated, normalizer=replicated,
-                        env_state=batch_sharding, episodes=batch_sharding, key=replicated,
-                        iteration=replicated)  # fmt: skip
-    jitted = jax.jit(iteration, donate_argnums=0, out_shardings=(layout, replicated))
-    return Trainer(init, jitted, shard, nets, optimizer.init, cfg)
+    return iteration
+
+
+def _ppo_data(nets: TeamNetworks, cfg: TrainConfig, params, stats, traj, env_state):
+    """The rollout as PPO's samples (``[T, B, ...]`` leaves: observation, action,
+    its log-probability, GAE advantages and value targets under the shared
+    reward and each learner's own value), with the values and targets."""
+    prep = preprocessor(stats, cfg.normalize_observations)
+    values = nets.value(params, prep(traj.obs))  # [T, B, G]
+    bootstrap = nets.value(params, prep(env_state.obs))  # [B, G]
+    termination = traj.done * (1.0 - traj.truncation)
+    targets, advantages = losses.compute_gae(
+        traj.truncation, termination, traj.reward * cfg.reward_scaling, values, bootstrap,
+        cfg.gae_lambda, cfg.discount,
+    )  # fmt: skip
+    data = {"obs": traj.obs, "action": traj.action, "log_prob": traj.log_prob,
+            "advantages": advantages, "targets": targets}  # fmt: skip
+    return data, values, targets
 
 
 def _spread_episodes(env: Any, env_state: Any, key: jax.Array) -> Any:

@@ -154,9 +154,14 @@ def is_multiprocess() -> bool:
     return _place()[1] > 1
 
 
+def process_index() -> int:
+    """This process's index in the run (0 alone), asked as :func:`is_multiprocess`."""
+    return _place()[0]
+
+
 def is_primary() -> bool:
     """Whether this process writes the run (process 0; the only one alone)."""
-    return _place()[0] == 0
+    return process_index() == 0
 
 
 def to_host(tree: Any) -> Any:

@@ -51,8 +51,8 @@ def manager(directory: Path, keep: int, create: bool = True) -> ocp.CheckpointMa
     manager acts alone (process 0 writes host arrays; the others only read,
     to resume), so orbax's barriers across processes are off."""
     extra = {}
-    if jax.process_count() > 1:
-        me = jax.process_index()
+    if distributed.is_multiprocess():
+        me = distributed.process_index()
         extra["multiprocessing_options"] = ocp.options.MultiprocessingOptions(
             primary_host=me, active_processes={me}, barrier_sync_key_prefix=f"p{me}"
         )
@@ -84,7 +84,7 @@ def save(mgr: ocp.CheckpointManager | None, env: Any, state: TrainState) -> int:
     writer, process 0, passes its manager and the others None."""
     step = int(state.iteration)
     tree = _to_tree(env, state)
-    if jax.process_count() > 1:
+    if distributed.is_multiprocess():
         tree = distributed.to_host(tree)
     if mgr is None:
         return step
@@ -216,7 +216,7 @@ def restore(mgr: ocp.CheckpointManager, env: Any, template: TrainState) -> Train
     step = mgr.latest_step()
     if step is None:
         raise CheckpointError(f"no complete checkpoint in {mgr.directory}")
-    if jax.process_count() > 1:  # host arrays: the trainer places them (its ``shard``)
+    if distributed.is_multiprocess():  # host arrays: the trainer places them (its ``shard``)
         target = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), _to_tree(env, template))
     else:
         target = jax.tree.map(

@@ -36,7 +36,7 @@ import optax
 from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from quadteam import contract
+from quadteam import contract, distributed
 from quadteam.networks import (
     LAYOUT_REGISTRY,
     TeamNetworks,
@@ -103,7 +103,7 @@ def mesh_for(num_envs: int) -> Mesh:
     devices = jax.devices()
     if num_envs % len(devices):
         where = (f"{len(devices)} devices of {jax.process_count()} processes"
-                 if jax.process_count() > 1 else f"{len(devices)} local devices")  # fmt: skip
+                 if distributed.is_multiprocess() else f"{len(devices)} local devices")  # fmt: skip
         raise ValueError(f"num_envs={num_envs} must be a multiple of the {where}")
     return Mesh(np.array(devices), ("batch",))
 
@@ -111,7 +111,8 @@ def mesh_for(num_envs: int) -> Mesh:
 def _placeable(x):
     """``x`` as ``jax.device_put`` takes it onto a sharding that spans processes:
     a host array (a typed PRNG key as its key data, wrapped again after)."""
-    if jax.process_count() == 1 or not isinstance(x, jax.Array) or not x.is_fully_addressable:
+    spread = distributed.is_multiprocess() and isinstance(x, jax.Array)
+    if not spread or not x.is_fully_addressable:
         return x, None  # (an array that spans processes is placed already)
     if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
         return np.asarray(jax.random.key_data(x)), jax.random.key_impl(x)

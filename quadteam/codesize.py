@@ -20,7 +20,6 @@ ROOTS = ("quadteam", "train")
 
 # path:name -> lines when the ratchet was set (2026-12-18); may only fall.
 KNOWN_LARGER = {
-    "quadteam/env.py:TeamEnv": 250,
     "train/train.py:main": 100,
     "quadteam/evaluate.py:evaluate": 96,
     "quadteam/benchmark.py:main": 87,
@@ -28,7 +27,6 @@ KNOWN_LARGER = {
     "train/train.py:build_parser": 76,
     "quadteam/export.py:policy_graph": 76,
     "quadteam/scene.py:build_spec": 71,
-    "quadteam/env.py:step": 62,
     "quadteam/results.py:plot_comparison": 61,
 }
 

@@ -22,14 +22,14 @@ contacts, ...) still describe the ended episode's last step until that next
 step recomputes them.
 
 The physics is read only through :func:`quadteam.readings.read`; everything
-computed from it goes through the pure functions of
+computed from it goes through :class:`quadteam.readout.Readout` (targets,
+reward terms, events, observation) over the pure functions of
 :mod:`quadteam.targets`, :mod:`quadteam.rewards`,
 :mod:`quadteam.observations` and :mod:`quadteam.terrain`.
 """
 
 from __future__ import annotations
 
-import functools
 from typing import Any
 
 import jax
@@ -48,6 +48,7 @@ from quadteam import (
 )
 from quadteam.config import ScenarioConfig, load_scenario
 from quadteam.mjx_import import mjx
+from quadteam.readout import Readout
 from quadteam.world import State, TeamWorld
 
 __all__ = ["State", "TeamEnv", "make_env", "shared_env", "mujoco_data_like"]
@@ -66,10 +67,7 @@ class TeamEnv(TeamWorld):
         self.dt = sc.control_dt
         resample = config.command.resample_s
         self._resample_steps = max(1, round(resample / self.dt)) if resample > 0 else 0
-        self._obs_noise_scale = observations.noise_scales(config.obs_noise)
-        self._local_noise_scale = jp.asarray(observations.local_noise_scales(config.obs_noise))
-        self._vertices = jp.asarray(sc.vertices)
-        self._critical_radii = jp.asarray(sc.critical_radii)
+        self.readout = Readout(config, self._standing)
 
     # --- model and terrain --------------------------------------------------
 
@@ -86,16 +84,6 @@ class TeamEnv(TeamWorld):
         progress averaged over the episodes that ended."""
         return dict(METRIC_AGGREGATION)
 
-    def set_level(self, state: State, level: jax.Array) -> State:
-        """Moves an environment to terrain ``level`` from its next episode on.
-
-        The running episode keeps its terrain: ``info["level"]`` is the
-        terrain under the team now, ``info["next_level"]`` the one the next
-        reset uses (under the adaptive curriculum the reset decides itself).
-        """
-        level = jp.clip(jp.asarray(level, jp.int32), 0, self.num_levels - 1)
-        return state.replace(info={**state.info, "next_level": level})
-
     # --- reset --------------------------------------------------------------
 
     def reset(self, rng: jax.Array, level: jax.Array | int | None = None) -> State:
@@ -109,7 +97,7 @@ class TeamEnv(TeamWorld):
     def _fresh(self, rng: jax.Array, level: jax.Array) -> tuple[mjx.Data, dict, jax.Array]:
         """Data, info and first observation of a new episode on ``level``."""
         data, info = self._new_episode(rng, level)
-        return data, info, self._observation(self._read(data, info, fresh=True), info)
+        return data, info, self.readout.observation(self._read(data, info, fresh=True), info)
 
     def _new_episode(self, rng: jax.Array, level: jax.Array) -> tuple[mjx.Data, dict]:
         cfg = self.config
@@ -180,30 +168,13 @@ class TeamEnv(TeamWorld):
         finite = jp.all(jp.isfinite(data.qpos)) & jp.all(jp.isfinite(data.qvel))
 
         kin = self._read(data, info)
+        info, commanded_distance = self._advance(info, kin)
 
-        cmd_rate = info["command"][2]
-        heading = info["heading"] + cmd_rate * self.dt
-        yaw_rate = kin.payload_angvel[2]
-        yaw_error = targets.wrap_angle(kin.payload_euler[2] - heading)
-        info = {
-            **info,
-            "step": info["step"] + 1,
-            "heading": heading,
-            "yaw_rate_history": targets.push_history(info["yaw_rate_history"], yaw_rate),
-            "yaw_error_history": targets.push_history(info["yaw_error_history"], yaw_error),
-        }
-        if self._resample_steps:  # the commanded path changes speed: integrate it
-            info["commanded_distance"] = (
-                info["commanded_distance"] + jp.linalg.norm(info["command"][:2]) * self.dt
-            )
-            commanded_distance = info["commanded_distance"]
-        else:
-            commanded_distance = jp.linalg.norm(info["command"][:2]) * info["step"] * self.dt
-
-        tgt = self._targets(kin, info)
-        terms = self._reward_terms(kin, info, tgt)
+        out = self.readout
+        tgt = out.targets(kin, info)
+        terms = out.reward_terms(kin, info, tgt)
         reward = rewards.combine(terms, cfg.weights)
-        events = self._events(kin)
+        events = out.events(kin)
         events["nan"] = 1.0 - finite.astype(jp.float32)
         terminated = jp.clip(sum(events.values()), 0.0, 1.0)
         truncated = (info["step"] >= cfg.episode_length).astype(jp.float32) * (1.0 - terminated)
@@ -211,7 +182,7 @@ class TeamEnv(TeamWorld):
         events["truncation"] = truncated
         info["truncation"] = truncated
 
-        obs = self._observation(kin, info, tgt)
+        obs = out.observation(kin, info, tgt)
         metrics = _step_metrics(cfg, terms, events, kin, info, commanded_distance)
         # A non-finite simulation ends the episode with no reward and no
         # non-finite number leaking into the learner.
@@ -224,17 +195,32 @@ class TeamEnv(TeamWorld):
         state = State(data, obs, reward, done, metrics, info)
         return self._auto_reset(state)
 
+    def _advance(self, info: dict, kin: readings.Readings) -> tuple[dict, jax.Array]:
+        """The episode's clock, heading and yaw histories one step on; with
+        the distance the command asked for by now."""
+        heading = info["heading"] + info["command"][2] * self.dt
+        yaw_error = targets.wrap_angle(kin.payload_euler[2] - heading)
+        push = targets.push_history
+        info = {
+            **info,
+            "step": info["step"] + 1,
+            "heading": heading,
+            "yaw_rate_history": push(info["yaw_rate_history"], kin.payload_angvel[2]),
+            "yaw_error_history": push(info["yaw_error_history"], yaw_error),
+        }
+        speed = jp.linalg.norm(info["command"][:2])
+        if not self._resample_steps:
+            return info, speed * info["step"] * self.dt
+        # The commanded path changes speed: integrate it.
+        info["commanded_distance"] = info["commanded_distance"] + speed * self.dt
+        return info, info["commanded_distance"]
+
     def _check_action(self, action: jax.Array) -> jax.Array:
         """The action as ``[A, 12]``, or a ValueError saying what was expected (trace time)."""
         want = (self.num_agents, self.action_size)
         if jp.shape(action) != want:
             raise ValueError(f"action has shape {jp.shape(action)}; expected {want}")
         return action
-
-    def _ctrl(self, ctrl: jax.Array, action: jax.Array) -> jax.Array:
-        """Desired joint positions: standing pose + action_scale * action."""
-        target = self._standing + self.config.action_scale * action  # [A, 12]
-        return ctrl.at[self.index.actuators.ravel()].set(target.ravel())
 
     def _auto_reset(self, state: State) -> State:
         rng, key_reset = jax.random.split(state.info["rng"])
@@ -264,45 +250,6 @@ class TeamEnv(TeamWorld):
             state.metrics["episode/distance"],
             state.metrics["episode/commanded_distance"],
         )
-
-    # --- what the step reads ------------------------------------------------
-
-    def _targets(self, kin: readings.Readings, info: dict) -> dict[str, jax.Array]:
-        return targets.team_targets(
-            kin, info["command"], self._vertices, self._critical_radii, self.config.targets
-        )
-
-    def _reward_terms(self, kin: readings.Readings, info: dict, tgt: dict):
-        inputs = rewards.RewardInputs.of_step(
-            kin, tgt, info["command"][2], info["yaw_rate_history"], info["yaw_error_history"]
-        )
-        cfg = self.config
-        return rewards.reward_terms(inputs, cfg.weights, cfg.sharpness, cfg.reward_aggregation)
-
-    def _events(self, kin: readings.Readings) -> dict[str, jax.Array]:
-        """Early-termination events, each 0.0 or 1.0."""
-        cfg = self.config
-        return readings.termination_events(kin, cfg.termination, cfg.scene.payload_rest_height)
-
-    def _observation(
-        self, kin: readings.Readings, info: dict, tgt: dict | None = None
-    ) -> jax.Array:
-        tgt = self._targets(kin, info) if tgt is None else tgt
-        blocks, payload = observations.blocks(kin, info["command"], tgt, self._standing)
-        noisy = self.config.obs_noise.on
-        if noisy:
-            key_a, key_p = jax.random.split(jax.random.fold_in(info["rng"], info["step"]))
-            draw = functools.partial(jax.random.uniform, minval=-1.0, maxval=1.0)
-        if self.config.observation == "local":
-            rows = observations.local_rows(blocks, kin, tgt)
-            if noisy:  # each robot its own sensors: a draw per row
-                rows = rows + self._local_noise_scale * draw(key_a, rows.shape)
-            return rows
-        if noisy:  # one draw per sensor, the same in every agent's row
-            agent_scale, payload_scale = self._obs_noise_scale
-            blocks = blocks + agent_scale * draw(key_a, blocks.shape)
-            payload = payload + payload_scale * draw(key_p, payload.shape)
-        return observations.assemble(blocks, payload)
 
 
 # --- The metrics of every step: one table --------------------------------

@@ -117,6 +117,21 @@ class TeamWorld:
             heights, xy, self.terrain_origin, self.config.scene.terrain_resolution
         )
 
+    def set_level(self, state: State, level: jax.Array) -> State:
+        """Moves an environment to terrain ``level`` from its next episode on.
+
+        The running episode keeps its terrain: ``info["level"]`` is the
+        terrain under the team now, ``info["next_level"]`` the one the next
+        reset uses (under the adaptive curriculum the reset decides itself).
+        """
+        level = jp.clip(jp.asarray(level, jp.int32), 0, self.num_levels - 1)
+        return state.replace(info={**state.info, "next_level": level})
+
+    def _ctrl(self, ctrl: jax.Array, action: jax.Array) -> jax.Array:
+        """Desired joint positions: standing pose + action_scale * action."""
+        target = self._standing + self.config.action_scale * action  # [A, 12]
+        return ctrl.at[self.index.actuators.ravel()].set(target.ravel())
+
     def _read(self, data, info: dict, fresh: bool = False) -> readings.Readings:
         """The physics state as the targets, rewards and observations see it."""
         heights = self.heights_at(info["level"], info["variant"])

@@ -76,7 +76,7 @@ def test_local_rows_turn_with_the_robot():
     @jax.jit  # one program, not a few hundred small ones
     def inputs(state):
         kin = env._read(state.data, state.info, fresh=True)
-        tgt = env._targets(kin, state.info)
+        tgt = env.readout.targets(kin, state.info)
         return kin, tgt, observations.blocks(kin, state.info["command"], tgt, env._standing)[0]
 
     kin, tgt, blocks = inputs(state)

@@ -32,6 +32,7 @@ import json
 import math
 import os
 import sys
+import time
 import zipfile
 import zlib
 from pathlib import Path
@@ -265,9 +266,7 @@ class MetricWriter:
         and TensorBoard drops the old run's events at those steps."""
         self._jsonl = (run_dir / METRICS_FILE).open("a")
         try:
-            from tensorboardX import SummaryWriter
-
-            self._tb = SummaryWriter(str(run_dir / "tb"), purge_step=purge_step)
+            self._tb = _EventFile(run_dir / "tb", purge_step)
         except ImportError:  # TensorBoard logging is optional
             self._tb = None
 
@@ -275,16 +274,51 @@ class MetricWriter:
         self._jsonl.write(json.dumps(metrics) + "\n")
         self._jsonl.flush()
         if self._tb is not None:
-            for k, v in metrics.items():
-                if isinstance(v, int | float) and k != "iteration":
-                    self._tb.add_scalar(k, v, step)
-                elif isinstance(v, list) and k.endswith("_hist"):
-                    self._tb.add_histogram(k, np.repeat(np.arange(len(v)), np.int64(v)), step)
+            self._tb.write(step, metrics)
 
     def close(self) -> None:
         self._jsonl.close()
         if self._tb is not None:
             self._tb.close()
+
+
+class _EventFile:
+    """TensorBoard's event file (tensorboardX's format and summaries), written
+    and flushed by the caller's thread, so a write that fails (a full disk)
+    raises where the run's other writes are checked.  tensorboardX's
+    ``SummaryWriter`` writes from a thread of its own: that thread died on a
+    full disk, its queue of ten events filled, and the training then waited
+    forever in the next ``add_scalar``."""
+
+    def __init__(self, logdir: Path, purge_step: int | None):
+        from tensorboardX.event_file_writer import EventsWriter
+        from tensorboardX.proto.event_pb2 import Event, SessionLog
+
+        self._event_type = Event
+        logdir.mkdir(parents=True, exist_ok=True)
+        self._file = EventsWriter(str(logdir / "events"))
+        if purge_step is not None:  # as SummaryWriter(purge_step=...) marks it
+            self._file.write_event(Event(step=purge_step, file_version="brain.Event:2"))
+            start = SessionLog(status=SessionLog.START)
+            self._file.write_event(Event(step=purge_step, session_log=start))
+        self._file.flush()
+
+    def write(self, step: int, metrics: dict[str, Any]) -> None:
+        from tensorboardX import summary
+
+        for k, v in metrics.items():
+            if isinstance(v, int | float) and k != "iteration":
+                got = summary.scalar(k, v)
+            elif isinstance(v, list) and k.endswith("_hist"):
+                levels = np.repeat(np.arange(len(v)), np.int64(v))  # one bin per level
+                got = summary.histogram(k, levels, np.arange(len(v) + 1) - 0.5)
+            else:
+                continue
+            self._file.write_event(self._event_type(summary=got, step=step, wall_time=time.time()))
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
 
 
 def load_policy(run_dir: Path, template_params: dict) -> tuple[dict, Any]:

@@ -142,6 +142,41 @@ def test_a_killed_process_stops_the_other_with_one_line(tmp_path):
     assert runner.latest_intact_checkpoint(run) is not None
 
 
+@pytest.mark.slow
+def test_a_full_disk_on_process_0_stops_both_with_its_line(tmp_path):
+    """Process 0 alone writes: when its disk fills mid-run, the other process
+    stops too, with process 0's line (what failed, what is kept), not as a
+    peer gone."""
+    from test_faults_files import _fill, _tmpfs
+
+    with _tmpfs(tmp_path / "small", "8m") as disk:
+        run = disk / "run"
+        args = ["--run-dir", run, "--num-iterations", 100000, "--hidden", "32,32"]
+        procs = _start_pair(args, _free_port(), tmp_path)
+        try:
+            while runner.latest_intact_checkpoint(run) is None:  # a checkpoint to keep
+                if any(p.poll() is not None for p, _ in procs):
+                    pytest.fail("a process ended early:\n" +
+                                "\n".join(log.read_text()[-2000:] for _, log in procs))  # fmt: skip
+                time.sleep(0.5)
+            _fill(disk)
+            for p, _ in procs:
+                p.wait(timeout=600)  # a guard against a hang, far above the seconds it takes
+        finally:
+            for p, _ in procs:
+                if p.poll() is None:
+                    p.kill()
+        texts = [log.read_text() for _, log in procs]
+        for (p, _), text in zip(procs, texts, strict=True):
+            assert p.returncode not in (0, None), text[-3000:]
+            assert "Traceback" not in text, text[-3000:]
+        errors = [next((ln for ln in t.splitlines() if ln.startswith("error: ")), "")
+                  for t in texts]  # fmt: skip
+        assert errors[0].startswith("error: could not write"), texts[0][-3000:]
+        assert "No space left on device" in errors[0] and "Kept: checkpoint" in errors[0]
+        assert errors[1] == errors[0].replace("error: ", "error: process 0 ", 1), errors
+
+
 def test_flags_out_of_range_are_refused_before_jax_starts():
     from train import train
 

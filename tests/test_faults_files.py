@@ -100,6 +100,23 @@ def _fill(disk: Path) -> None:
             f.flush()
 
 
+def test_a_full_disk_stops_the_metrics_writer_instead_of_hanging_it(tmp_path):
+    """TensorBoard's events fail where the JSONL does: in the caller.  Written
+    from tensorboardX's own thread, a full disk killed that thread with a
+    traceback, and ten events later the training waited forever."""
+    from quadteam.rundir import MetricWriter
+
+    with _tmpfs(tmp_path / "small", "1m") as disk:
+        writer = MetricWriter(disk)
+        _fill(disk)
+        with pytest.raises(OSError, match="No space left on device"):
+            for step in range(1, 100000):  # each write fills what its pages left
+                writer.write(step, {"iteration": step, "loss/total": 1.0, "reward/x": 0.5,
+                                    "curriculum/level_hist": [1, 2]})  # fmt: skip
+        with contextlib.suppress(OSError):
+            writer.close()
+
+
 def test_a_full_disk_is_one_line_for_a_new_run_an_evaluation_and_a_sweep(finished, tmp_path):
     """Fault sweep: a new run whose lock file could be opened but not written,
     and evaluations whose trajectory did not fit, ended in tracebacks."""

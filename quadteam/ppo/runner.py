@@ -696,6 +696,35 @@ def _agree_on_stopping(stop, stopping: bool, out_of_time: bool) -> tuple[bool, b
     return stopping, out_of_time
 
 
+def _record(run_dir, mgr, writer, env, cfg, state, metrics, done_it, perf, save):
+    """The iteration's metrics (when ``perf`` is given; returned) and its
+    checkpoint (when ``save``).  In a distributed run a write of process 0
+    that failed (a full disk, say) stops every process with its one line,
+    which would otherwise reach the others only as a peer gone: process 0
+    still takes part in the checkpoint's gather, then all learn of the
+    failure together (one small collective an iteration)."""
+    alone = not distributed.is_multiprocess()
+    logged, failed = None, None
+    try:
+        if perf is not None:
+            logged = _log(run_dir, mgr, writer, cfg, done_it, metrics, perf)
+    except RunStorageError as e:
+        if alone:
+            raise
+        failed = e
+    if save:
+        try:
+            _save(run_dir, mgr if failed is None else None, env, state, done_it)
+        except RunStorageError as e:
+            if alone:
+                raise
+            failed = e
+    if not alone and distributed.any_process(failed is not None):
+        text = distributed.broadcast_text(str(failed) if failed is not None else "")
+        raise failed if failed is not None else RunStorageError(f"process 0 {text}")
+    return logged
+
+
 def _process_lost(e: Exception, mgr, run_dir: Path) -> ProcessLost:
     """A peer died or was killed: the collective that waited on it failed
     (gloo at once, on a closed connection).  What is kept, in a line."""
@@ -712,7 +741,7 @@ def _save(run_dir, mgr, env, state, done_it: int) -> None:
     """The policy, then the checkpoint.  The small policy first: on a full disk
     it may fit where the checkpoint does not.  Every process takes part in a
     checkpoint (they gather the environments' shares); process 0 writes."""
-    if distributed.is_primary():
+    if mgr is not None:  # the writer: process 0, unless a write of its own failed
         _write(run_dir, mgr, POLICY_FILE, export_policy, run_dir, state)
     _write(run_dir, mgr, f"checkpoint {done_it}", checkpoint.save, mgr, env, state)
 
@@ -758,13 +787,15 @@ def _loop(env, cfg, run_dir, mgr, state, compiled, compile_s, t0, resume, progre
             # so a stop always comes with its checkpoint.
             stopping, out_of_time = _agree_on_stopping(stop, stop.signum is not None, out_of_time)
             last_one = done_it == cfg.num_iterations or out_of_time or stopping
+            perf = None
             if done_it % cfg.log_every == 0 or last_one:
                 perf = {**window.fields(), "perf/compile_s": compile_s,
                         "perf/wall_s": time.perf_counter() - t0}  # fmt: skip
-                last = _log(run_dir, mgr, writer, cfg, done_it, metrics, perf)
+            save = done_it % cfg.checkpoint_every == 0 or last_one
+            logged = _record(run_dir, mgr, writer, env, cfg, state, metrics, done_it, perf, save)
+            if logged is not None:
+                last = logged
                 bar.set_postfix(progress_fields(last), refresh=False)
-            if done_it % cfg.checkpoint_every == 0 or last_one:
-                _save(run_dir, mgr, env, state, done_it)
             bar.update(1)
             if stopping:
                 break
@@ -784,14 +815,19 @@ def _loop(env, cfg, run_dir, mgr, state, compiled, compile_s, t0, resume, progre
         ) from None
     finally:
         bar.close()
-        for closing in (writer and writer.close, mgr and mgr.close):
-            if closing is None:
-                continue
-            try:
-                closing()
-            except OSError:
-                pass  # the write that failed has been reported; closing adds nothing
+        _close(writer, mgr)
     return last
+
+
+def _close(*files) -> None:
+    """Closes the metrics writer and the checkpoint manager (either may be None)."""
+    for f in files:
+        if f is None:
+            continue
+        try:
+            f.close()
+        except OSError:
+            pass  # the write that failed has been reported; closing adds nothing
 
 
 # The errors of a full, read-only or failing disk (not a missing or existing file).

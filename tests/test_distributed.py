@@ -72,6 +72,15 @@ def _wait_all(procs, limit_s: float = 900) -> list[str]:
     return out
 
 
+def _wait_for_a_checkpoint(run: Path, procs) -> None:
+    """Until the pair's run holds an intact checkpoint (one to keep)."""
+    while runner.latest_intact_checkpoint(run) is None:
+        if any(p.poll() is not None for p, _ in procs):
+            pytest.fail("a process ended early:\n" +
+                        "\n".join(log.read_text()[-2000:] for _, log in procs))  # fmt: skip
+        time.sleep(0.5)
+
+
 def _policy(run_dir: Path) -> dict:
     with np.load(run_dir / "policy.npz") as z:
         return {k: z[k] for k in z.files}
@@ -119,11 +128,7 @@ def test_a_killed_process_stops_the_other_with_one_line(tmp_path):
     run = tmp_path / "run"
     procs = _start_pair(["--run-dir", run, "--num-iterations", 100000], _free_port(), tmp_path)
     try:
-        while runner.latest_intact_checkpoint(run) is None:  # a checkpoint to keep
-            if any(p.poll() is not None for p, _ in procs):
-                pytest.fail("a process ended early:\n" +
-                            "\n".join(log.read_text()[-2000:] for _, log in procs))  # fmt: skip
-            time.sleep(0.5)
+        _wait_for_a_checkpoint(run, procs)
         procs[1][0].send_signal(signal.SIGKILL)
         survivor, log = procs[0]
         survivor.wait(timeout=600)  # a guard against a hang, far above the seconds it takes
@@ -154,11 +159,7 @@ def test_a_full_disk_on_process_0_stops_both_with_its_line(tmp_path):
         args = ["--run-dir", run, "--num-iterations", 100000, "--hidden", "32,32"]
         procs = _start_pair(args, _free_port(), tmp_path)
         try:
-            while runner.latest_intact_checkpoint(run) is None:  # a checkpoint to keep
-                if any(p.poll() is not None for p, _ in procs):
-                    pytest.fail("a process ended early:\n" +
-                                "\n".join(log.read_text()[-2000:] for _, log in procs))  # fmt: skip
-                time.sleep(0.5)
+            _wait_for_a_checkpoint(run, procs)
             _fill(disk)
             for p, _ in procs:
                 p.wait(timeout=600)  # a guard against a hang, far above the seconds it takes

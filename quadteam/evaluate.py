@@ -333,9 +333,12 @@ def outside_training(summary: dict, trained) -> list[str]:
         lo, hi = getattr(trained.command, name)
         if not lo - 1e-9 <= value <= hi + 1e-9:
             notes.append(f"{name} {value:g} {unit} is outside the trained {lo:g}-{hi:g}")
-    if summary["payload_mass"] != trained.scene.payload_mass:
-        notes.append(f"payload {summary['payload_mass']:g} kg, trained at "
-                     f"{trained.scene.payload_mass:g} kg")  # fmt: skip
+    mass, drawn = summary["payload_mass"], trained.randomize.payload_mass_range
+    if drawn:  # trained on a mass drawn at every reset
+        if not drawn[0] - 1e-9 <= mass <= drawn[1] + 1e-9:
+            notes.append(f"payload {mass:g} kg is outside the trained {drawn[0]:g}-{drawn[1]:g} kg")
+    elif mass != trained.scene.payload_mass:
+        notes.append(f"payload {mass:g} kg, trained at {trained.scene.payload_mass:g} kg")
     top = trained.terrain.num_levels - 1
     if summary["scenario"] == trained.name and summary.get("level", 0) > top:
         notes.append(f"terrain level {summary['level']} is above the trained top level {top}")

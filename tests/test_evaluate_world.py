@@ -176,3 +176,16 @@ def test_an_action_delay_is_the_runs_own_unless_the_evaluation_names_one(terrain
     assert evaluate_cli.rollout_fields(args)["action_delay"] == 2
     with pytest.raises(ValueError, match=r"action_delay=7 must lie in \[0, 3\]"):
         EvalConfig(action_delay=7)
+
+
+def test_a_mass_inside_the_randomized_training_range_is_no_note():
+    """A policy trained on payloads drawn from 5-30 kg saw 20 kg (the robust
+    recipe's evaluation once said it never had); 40 kg it did not."""
+    trained, _ = runner.load_config(ROOT / "results" / "recipe-robust-S0")
+    assert trained.randomize.payload_mass_range == (5.0, 30.0)
+    summary = {"command": {"forward_speed": 0.75, "yaw_rate": 0.0}, "payload_mass": 20.0,
+               "scenario": trained.name, "level": 0, "zscale": 0.0}  # fmt: skip
+    assert outside_training(summary, trained) == []
+    assert outside_training({**summary, "payload_mass": 40.0}, trained) == [
+        "payload 40 kg is outside the trained 5-30 kg"
+    ]

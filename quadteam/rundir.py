@@ -269,6 +269,9 @@ class MetricWriter:
             self._tb = _EventFile(run_dir / "tb", purge_step)
         except ImportError:  # TensorBoard logging is optional
             self._tb = None
+        except OSError:
+            self._jsonl.close()
+            raise
 
     def write(self, step: int, metrics: dict[str, Any]) -> None:
         self._jsonl.write(json.dumps(metrics) + "\n")
@@ -277,9 +280,11 @@ class MetricWriter:
             self._tb.write(step, metrics)
 
     def close(self) -> None:
-        self._jsonl.close()
-        if self._tb is not None:
-            self._tb.close()
+        try:
+            self._jsonl.close()
+        finally:
+            if self._tb is not None:
+                self._tb.close()
 
 
 class _EventFile:
@@ -298,9 +303,10 @@ class _EventFile:
         logdir.mkdir(parents=True, exist_ok=True)
         self._file = EventsWriter(str(logdir / "events"))
         if purge_step is not None:  # as SummaryWriter(purge_step=...) marks it
-            self._file.write_event(Event(step=purge_step, file_version="brain.Event:2"))
-            start = SessionLog(status=SessionLog.START)
-            self._file.write_event(Event(step=purge_step, session_log=start))
+            now, start = time.time(), SessionLog(status=SessionLog.START)
+            self._file.write_event(Event(step=purge_step, wall_time=now,
+                                         file_version="brain.Event:2"))  # fmt: skip
+            self._file.write_event(Event(step=purge_step, wall_time=now, session_log=start))
         self._file.flush()
 
     def write(self, step: int, metrics: dict[str, Any]) -> None:

@@ -11,19 +11,18 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/toy_env.py
 
 
-def _jaxlib_knows(flag: str) -> bool:
-    """Whether this jaxlib's XLA defines ``flag`` (its name is in one of the
-    shared libraries; found without starting JAX, which reads XLA_FLAGS once)."""
-    import importlib.util
-    import mmap
+def _accepted(flags: list[str]) -> list[str]:
+    """``flags``, if this jaxlib's XLA takes them all (it aborts a process on a
+    flag it does not know: tried once, in a child), else none of them.  The
+    pytest-xdist workers inherit the answer in XLA_FLAGS and ask no more."""
+    import subprocess
 
-    spec = importlib.util.find_spec("jaxlib")
-    for folder in spec.submodule_search_locations if spec else ():
-        for lib in sorted(Path(folder).glob("*.so"), key=lambda p: -p.stat().st_size):
-            with lib.open("rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as m:
-                if m.find(flag.encode()) >= 0:
-                    return True
-    return False
+    if all(f in os.environ.get("XLA_FLAGS", "").split() for f in flags):
+        return flags
+    env = {**os.environ, "XLA_FLAGS": " ".join(flags), "JAX_PLATFORMS": "cpu"}
+    child = subprocess.run([sys.executable, "-c", "import jax; jax.devices()"], env=env,
+                           capture_output=True)  # fmt: skip
+    return flags if child.returncode == 0 else []
 
 
 # XLA flags for the suite, added to the caller's (the Makefile sets the
@@ -38,7 +37,7 @@ def _jaxlib_knows(flag: str) -> bool:
 # MLIR fusion emitters and its XNNPACK fusions off (the older elemental
 # emitter instead), the flat MJX step compiled in 6.8 s instead of 12.5 s and
 # the terrain step in 10.3 s instead of 17.4 s, and both ran as fast.  Those
-# two flags are added only where this jaxlib knows them: XLA aborts the
+# two flags are added only where this jaxlib takes them: XLA aborts the
 # process on an unknown flag.
 SUITE_XLA_FLAGS = ["--xla_cpu_enable_concurrency_optimized_scheduler=false"]
 if os.environ.get("QUADTEAM_TEST_XLA_OPT") != "1":
@@ -46,11 +45,9 @@ if os.environ.get("QUADTEAM_TEST_XLA_OPT") != "1":
         "--xla_backend_optimization_level=0",
         "--xla_llvm_disable_expensive_passes=true",
     ]
-    SUITE_XLA_FLAGS += [
-        f"--{name}=false"
-        for name in ("xla_cpu_use_fusion_emitters", "xla_cpu_use_xnnpack")
-        if _jaxlib_knows(name)
-    ]
+    SUITE_XLA_FLAGS += _accepted(
+        ["--xla_cpu_use_fusion_emitters=false", "--xla_cpu_use_xnnpack=false"]
+    )
 _flags = os.environ.get("XLA_FLAGS", "").split()
 os.environ["XLA_FLAGS"] = " ".join(_flags + [f for f in SUITE_XLA_FLAGS if f not in _flags])
 # One persistent compilation cache for the session, shared with the CLI

@@ -100,21 +100,21 @@ def _fill(disk: Path) -> None:
             f.flush()
 
 
-def test_a_full_disk_stops_the_metrics_writer_instead_of_hanging_it(tmp_path):
-    """TensorBoard's events fail where the JSONL does: in the caller.  Written
-    from tensorboardX's own thread, a full disk killed that thread with a
-    traceback, and ten events later the training waited forever."""
-    from quadteam.rundir import MetricWriter
+def test_a_full_disk_stops_the_event_file_instead_of_hanging_it(tmp_path):
+    """TensorBoard's events fail in the caller, where the run's other writes
+    are checked.  Written from tensorboardX's own thread (its SummaryWriter,
+    this same case), a full disk killed that thread with a traceback, and
+    ten events later the next add_scalar waited forever."""
+    from quadteam.rundir import _EventFile
 
     with _tmpfs(tmp_path / "small", "1m") as disk:
-        writer = MetricWriter(disk)
+        events = _EventFile(disk / "tb", purge_step=None)
         _fill(disk)
         with pytest.raises(OSError, match="No space left on device"):
-            for step in range(1, 100000):  # each write fills what its pages left
-                writer.write(step, {"iteration": step, "loss/total": 1.0, "reward/x": 0.5,
-                                    "curriculum/level_hist": [1, 2]})  # fmt: skip
+            for step in range(1, 100000):  # each write fills what its page left
+                events.write(step, {"loss/total": 1.0, "curriculum/level_hist": [1, 2]})
         with contextlib.suppress(OSError):
-            writer.close()
+            events.close()
 
 
 def test_a_full_disk_is_one_line_for_a_new_run_an_evaluation_and_a_sweep(finished, tmp_path):

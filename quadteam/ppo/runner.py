@@ -719,7 +719,8 @@ def _record(run_dir, mgr, writer, env, cfg, state, metrics, done_it, perf, save)
             if alone:
                 raise
             failed = e
-    if not alone and distributed.any_process(failed is not None):
+    # Whether to log and save is the same on every process (the stop is agreed).
+    if not alone and (perf is not None or save) and distributed.any_process(failed is not None):
         text = distributed.broadcast_text(str(failed) if failed is not None else "")
         raise failed if failed is not None else RunStorageError(f"process 0 {text}")
     return logged
@@ -740,10 +741,19 @@ def _process_lost(e: Exception, mgr, run_dir: Path) -> ProcessLost:
 def _save(run_dir, mgr, env, state, done_it: int) -> None:
     """The policy, then the checkpoint.  The small policy first: on a full disk
     it may fit where the checkpoint does not.  Every process takes part in a
-    checkpoint (they gather the environments' shares); process 0 writes."""
+    checkpoint (they gather the environments' shares); process 0 writes, and
+    where its policy could not be written it still gathers, then says so."""
+    failed = None
     if mgr is not None:  # the writer: process 0, unless a write of its own failed
-        _write(run_dir, mgr, POLICY_FILE, export_policy, run_dir, state)
+        try:
+            _write(run_dir, mgr, POLICY_FILE, export_policy, run_dir, state)
+        except RunStorageError as e:
+            if not distributed.is_multiprocess():
+                raise
+            failed, mgr = e, None
     _write(run_dir, mgr, f"checkpoint {done_it}", checkpoint.save, mgr, env, state)
+    if failed is not None:
+        raise failed
 
 
 def _log(run_dir, mgr, writer, cfg, done_it: int, metrics, perf: dict) -> dict[str, Any]:
@@ -767,7 +777,7 @@ def _loop(env, cfg, run_dir, mgr, state, compiled, compile_s, t0, resume, progre
           time_limit_s, stop) -> dict[str, Any]:  # fmt: skip
     primary = distributed.is_primary()
     start = int(state.iteration)
-    writer = MetricWriter(run_dir, purge_step=start + 1 if resume else None) if primary else None
+    writer = None
     bar = tqdm(
         total=cfg.num_iterations, initial=start, disable=not (progress and primary), unit="it",
         desc=f"{cfg.layout} {env.config.name}", dynamic_ncols=True,
@@ -776,6 +786,9 @@ def _loop(env, cfg, run_dir, mgr, state, compiled, compile_s, t0, resume, progre
     window = _Window(env)
     train_start = time.perf_counter()
     try:
+        if primary:
+            purge = start + 1 if resume else None
+            writer = _write(run_dir, mgr, METRICS_FILE, MetricWriter, run_dir, purge)
         for it in range(start, cfg.num_iterations):
             state, metrics = compiled(state)
             window.steps += cfg.env_steps_per_iteration

@@ -28,7 +28,7 @@ BACKS = {
     "straight-L1-polished": "row 1: old chain seed 0, summaries only (the recipe replaced it)",
     "straight-S1-polished": "row 1: old chain seed 1, summaries only (the recipe replaced it)",
     "straight-S2-polished": "row 1: old chain seed 2, summaries only (the recipe replaced it)",
-    "straight-S1-startnoise-550": "row 1b: the best straight policy of the old chain",
+    "straight-S1-startnoise-550": "row 1b: the old chain's best straight policy, summaries only",
     "speed-finetuned": "row 2: parameterized velocity (Fig. 7)",
     "recipe-curve-S0": "row 3: make train CONFIG=curve, from recipe-S0 (Fig. 5)",
     "curve-finetuned-long": "row 3: the old chain's curve, summaries only (the recipe replaced it)",
@@ -37,6 +37,7 @@ BACKS = {
     "terrain-unseen-S0": "row 5: make train CONFIG=terrain, 100 terrains a level; unseen terrain",
     "joystick-S0": "row 6: one policy for a joystick of speeds and turns (beyond the paper)",
     "recipe-robust-S0": "row 7: make train CONFIG=robust, randomized worlds (beyond the paper)",
+    "anyteam-S0": "row 8: make train CONFIG=anyteam, one policy for teams of 3-8 robots",
     "seeds-straight.png": "lab log 2b: learning curves of the three straight seeds",
     "headlines.toml": "make results: the evaluations it makes again and checks",
 }

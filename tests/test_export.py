@@ -22,7 +22,7 @@ from quadteam.normalizer import preprocessor
 from quadteam.ppo import runner
 from train import export as export_cli
 
-RUN = Path(__file__).resolve().parent.parent / "results" / "straight-S1-startnoise-550"
+RUN = Path(__file__).resolve().parent.parent / "results" / "recipe-S0"  # RESULTS.md row 0
 
 
 @pytest.fixture(scope="module")

@@ -702,7 +702,8 @@ def _record(run_dir, mgr, writer, env, cfg, state, metrics, done_it, perf, save)
     that failed (a full disk, say) stops every process with its one line,
     which would otherwise reach the others only as a peer gone: process 0
     still takes part in the checkpoint's gather, then all learn of the
-    failure together (one small collective an iteration)."""
+    failure together (one small collective on each iteration that logs or
+    saves)."""
     alone = not distributed.is_multiprocess()
     logged, failed = None, None
     try:

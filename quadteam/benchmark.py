@@ -394,17 +394,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> dict:
     p = build_parser()
     args = p.parse_args(argv)
-    for b in args.batch:
-        if b < 1:
-            p.error(f"--batch {b}: must be at least 1")
-    if args.steps < 1:
-        p.error(f"--steps {args.steps}: must be at least 1")
-    from quadteam.networks import LAYOUTS
-
-    for layout in args.layouts or ():
-        if layout not in LAYOUTS:
-            p.error(f"--layouts {layout}: unknown; choose from {', '.join(LAYOUTS)}")
-
+    _check_args(p, args)
     backends = list(dict.fromkeys(physics.resolve_backend(b) for b in args.backend))
     try:
         envs = {(s, b): make_env(s, backend=b) for s in args.scenario for b in backends}
@@ -415,9 +405,8 @@ def main(argv: list[str] | None = None) -> dict:
         f"quadteam env benchmark: {', '.join(args.scenario)} on {info['device']} "
         f"({info['platform']}), physics: {', '.join(backends)}"
     )
-    rows, limits = [], []
     result = {"machine": info, "scenario": args.scenario[0], "scenarios": args.scenario,
-              "env": rows, "physics": limits}  # fmt: skip
+              "env": [], "physics": []}  # fmt: skip
 
     def save() -> None:
         # After every row: a run cut short still leaves what it measured.
@@ -426,45 +415,8 @@ def main(argv: list[str] | None = None) -> dict:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
 
-    if args.deploy is not None:  # seconds of CPU, no compile
-        result["deploy"] = d = measure_deploy(args.deploy)
-        print(f"exported team ({d['layout']}): networks alone {d['network_steps_per_s']:.0f} "
-              f"control steps/s on 1 core (batch 1); quadteam.play's whole step "
-              f"{d['play_steps_per_s']:.0f} control steps/s (one episode)", flush=True)  # fmt: skip
-        save()
-    if args.mujoco_c:  # first: seconds of CPU, and no compile to wait for
-        env = next(iter(envs.values()))
-        c = measure_mujoco_c(env, args.mujoco_c, args.steps)
-        result["mujoco_c"] = c
-        print(
-            f"MuJoCo C open loop (mujoco.rollout), {c['threads']} threads, {c['batch']} rollouts: "
-            f"{c['env_steps_per_s']:.0f} env steps/s ({c['physics_steps_per_s']:.0f} physics)",
-            flush=True,
-        )
-        save()
-    print(
-        f"{'scenario':>16} {'backend':>8} {'batch':>6} {'compile reset s':>15} "
-        f"{'compile step s':>14} {'env steps/s':>12} {'limit env steps/s':>17} "
-        f"{'env/limit':>9} {'in physics':>10}"
-    )
-    for (scenario, backend), env in envs.items():
-        for b in args.batch:
-            r = {"scenario": scenario, **measure_env(env, b, args.steps, repeats=args.repeats)}
-            rows.append(r)
-            line = (
-                f"{scenario:>16} {backend:>8} {b:>6} {r['compile_reset_s']:>15.1f} "
-                f"{r['compile_step_scan_s']:>14.1f} {r['env_steps_per_s']:>12.0f}"
-            )
-            if not args.no_physics:
-                lim = measure_physics(env, b, args.steps, repeats=args.repeats)
-                lim["scenario"] = scenario
-                limits.append(lim)
-                ratio = r["env_steps_per_s"] / lim["env_steps_per_s"]
-                line += f" {lim['env_steps_per_s']:>17.0f} {ratio:>9.2f}"
-            if "physics_fraction" in r:
-                line += f" {r['physics_fraction']:>10.0%}"
-            print(line, flush=True)
-            save()
+    _cpu_rows(args, envs, result, save)
+    _env_rows(args, envs, result, save)
     if args.training:
         result["training"] = []
         for (scenario, _), env in envs.items():
@@ -478,6 +430,69 @@ def main(argv: list[str] | None = None) -> dict:
     if args.out:
         print(f"wrote {args.out}")
     return result
+
+
+def _check_args(p: argparse.ArgumentParser, args) -> None:
+    """Sizes and layouts the benchmark can run, or argparse's one-line error."""
+    for b in args.batch:
+        if b < 1:
+            p.error(f"--batch {b}: must be at least 1")
+    if args.steps < 1:
+        p.error(f"--steps {args.steps}: must be at least 1")
+    from quadteam.networks import LAYOUTS
+
+    for layout in args.layouts or ():
+        if layout not in LAYOUTS:
+            p.error(f"--layouts {layout}: unknown; choose from {', '.join(LAYOUTS)}")
+
+
+def _cpu_rows(args, envs: dict, result: dict, save) -> None:
+    """The rows that take seconds of CPU and no compile: the exported team
+    (``--deploy``) and MuJoCo C's open loop (``--mujoco-c``)."""
+    if args.deploy is not None:
+        result["deploy"] = d = measure_deploy(args.deploy)
+        print(f"exported team ({d['layout']}): networks alone {d['network_steps_per_s']:.0f} "
+              f"control steps/s on 1 core (batch 1); quadteam.play's whole step "
+              f"{d['play_steps_per_s']:.0f} control steps/s (one episode)", flush=True)  # fmt: skip
+        save()
+    if args.mujoco_c:
+        env = next(iter(envs.values()))
+        c = measure_mujoco_c(env, args.mujoco_c, args.steps)
+        result["mujoco_c"] = c
+        print(
+            f"MuJoCo C open loop (mujoco.rollout), {c['threads']} threads, {c['batch']} rollouts: "
+            f"{c['env_steps_per_s']:.0f} env steps/s ({c['physics_steps_per_s']:.0f} physics)",
+            flush=True,
+        )
+        save()
+
+
+def _env_rows(args, envs: dict, result: dict, save) -> None:
+    """One row per scenario, backend and batch: the env's step, and (unless
+    ``--no-physics``) the physics' own limit beside it."""
+    print(
+        f"{'scenario':>16} {'backend':>8} {'batch':>6} {'compile reset s':>15} "
+        f"{'compile step s':>14} {'env steps/s':>12} {'limit env steps/s':>17} "
+        f"{'env/limit':>9} {'in physics':>10}"
+    )
+    for (scenario, backend), env in envs.items():
+        for b in args.batch:
+            r = {"scenario": scenario, **measure_env(env, b, args.steps, repeats=args.repeats)}
+            result["env"].append(r)
+            line = (
+                f"{scenario:>16} {backend:>8} {b:>6} {r['compile_reset_s']:>15.1f} "
+                f"{r['compile_step_scan_s']:>14.1f} {r['env_steps_per_s']:>12.0f}"
+            )
+            if not args.no_physics:
+                lim = measure_physics(env, b, args.steps, repeats=args.repeats)
+                lim["scenario"] = scenario
+                result["physics"].append(lim)
+                ratio = r["env_steps_per_s"] / lim["env_steps_per_s"]
+                line += f" {lim['env_steps_per_s']:>17.0f} {ratio:>9.2f}"
+            if "physics_fraction" in r:
+                line += f" {r['physics_fraction']:>10.0%}"
+            print(line, flush=True)
+            save()
 
 
 if __name__ == "__main__":

@@ -4,8 +4,9 @@ Lists every class over :data:`CLASS_LIMIT` lines and every function over
 :data:`FUNCTION_LIMIT` (nested functions count inside the one that holds
 them) in ``quadteam/`` and ``train/``.  ``tests/test_layers.py`` holds the
 list to :data:`KNOWN_LARGER`: a unit there may shrink, not grow, and no new
-one may pass a limit.  The limits are the house's aim (its issue: no class
-over ~200 lines, no function over ~60); the known ones are what is left.
+one may pass a limit.  The limits are the house's (its issue: no class over
+~200 lines, no function over ~60); since 2026-12-18 every unit is within
+them, so the list is empty and any unit that passes a limit fails the test.
 """
 
 from __future__ import annotations
@@ -18,17 +19,8 @@ CLASS_LIMIT = 200
 FUNCTION_LIMIT = 60
 ROOTS = ("quadteam", "train")
 
-# path:name -> lines when the ratchet was set (2026-12-18); may only fall.
-KNOWN_LARGER = {
-    "train/train.py:main": 100,
-    "quadteam/evaluate.py:evaluate": 96,
-    "quadteam/benchmark.py:main": 87,
-    "quadteam/randomize.py:__init__": 82,
-    "train/train.py:build_parser": 76,
-    "quadteam/export.py:policy_graph": 76,
-    "quadteam/scene.py:build_spec": 71,
-    "quadteam/results.py:plot_comparison": 61,
-}
+# path:name -> lines when the ratchet was set; may only fall (empty: none left).
+KNOWN_LARGER: dict[str, int] = {}
 
 
 def units(root: Path) -> list[tuple[str, str, int]]:

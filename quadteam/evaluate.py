@@ -225,15 +225,32 @@ def evaluate(
     stats = jax.tree.map(jp.asarray, stats)
     traj = _rollout(env, nets, train_cfg.normalize_observations, params, stats, ec)
 
-    dt = env.dt
-    alive = traj["alive"]
-    t0, t1 = (int(round(s / dt)) for s in ec.window)
-    window = slice(t0, min(t1, alive.shape[0]))
-    survived = alive[-1] > 0
-    speed = traj["forward_speed"][window]
-    mask = alive[window]
     summary = {
         "run_dir": str(run_dir),
+        **_world_fields(env, trained, ec, traj),
+        **_outcome_fields(env, traj, ec),
+    }
+    summary["outside_training"] = outside_training(summary, trained)
+    tag = _tag(summary)
+    summary["trajectory"] = f"{tag}.npz" if trajectory else None
+    if trajectory:
+        # Atomic: a killed evaluation leaves an earlier file with this tag whole.
+        # float32: the trajectories are for plots and metrics, at half the size.
+        atomic_savez_compressed(
+            out_dir / f"{tag}.npz",
+            **{k: v.astype(np.float32) for k, v in traj.items() if k not in ("events", "qpos0")},
+            dt=env.dt,
+        )
+    if video:
+        summary["video"] = render_video(env, traj["qpos0"], out_dir / tag)
+    summary["out_dir"] = str(out_dir)
+    atomic_write_text(out_dir / f"{tag}.json", json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _world_fields(env, trained, ec: EvalConfig, traj: dict) -> dict:
+    """The summary's world: what was evaluated, beside what the policy trained on."""
+    return {
         "scenario": env.config.name,
         "backend": env.backend,
         "trained_backend": trained.backend,
@@ -271,6 +288,19 @@ def evaluate(
         "trained_randomize": {
             q: list(getattr(trained.randomize, q)) for q in trained.randomize.active
         },
+    }
+
+
+def _outcome_fields(env, traj: dict, ec: EvalConfig) -> dict:
+    """The summary's outcome: falls, their times and robots, and the tracking."""
+    dt = env.dt
+    alive = traj["alive"]
+    t0, t1 = (int(round(s / dt)) for s in ec.window)
+    window = slice(t0, min(t1, alive.shape[0]))
+    survived = alive[-1] > 0
+    speed = traj["forward_speed"][window]
+    mask = alive[window]
+    return {
         "episodes": ec.episodes,
         "falls": int(np.sum(~survived)),
         # What the count says about the rate: 0 in 16 still allows 21 %.
@@ -284,22 +314,6 @@ def evaluate(
         "events": {k: int(v) for k, v in traj["events"].items()},
         "metrics": tracking_metrics(traj, env.config.command, dt, ec.window),
     }
-    summary["outside_training"] = outside_training(summary, trained)
-    tag = _tag(summary)
-    summary["trajectory"] = f"{tag}.npz" if trajectory else None
-    if trajectory:
-        # Atomic: a killed evaluation leaves an earlier file with this tag whole.
-        # float32: the trajectories are for plots and metrics, at half the size.
-        atomic_savez_compressed(
-            out_dir / f"{tag}.npz",
-            **{k: v.astype(np.float32) for k, v in traj.items() if k not in ("events", "qpos0")},
-            dt=dt,
-        )
-    if video:
-        summary["video"] = render_video(env, traj["qpos0"], out_dir / tag)
-    summary["out_dir"] = str(out_dir)
-    atomic_write_text(out_dir / f"{tag}.json", json.dumps(summary, indent=2) + "\n")
-    return summary
 
 
 def writable_dir(path: Path) -> Path:

@@ -92,30 +92,8 @@ def policy_graph(
     ]
     x = "x0"
     if agent_id is not None:  # the shared layout: [obs_n, one-hot]
-        inits.append(numpy_helper.from_array(np.asarray(agent_id, np.float32)[None], "agent_id"))
-        nodes += [
-            helper.make_node("Shape", ["x0"], ["x0_shape"]),
-            helper.make_node("Slice", ["x0_shape", "zero", "one"], ["batch"]),
-            helper.make_node("Concat", ["batch", "minus_one"], ["id_shape"], axis=0),
-            helper.make_node("Expand", ["agent_id", "id_shape"], ["ids"]),
-            helper.make_node("Concat", ["x0", "ids"], ["x0id"], axis=1),
-        ]
-        inits += [
-            numpy_helper.from_array(np.array([0], np.int64), "zero"),
-            numpy_helper.from_array(np.array([1], np.int64), "one"),
-            numpy_helper.from_array(np.array([agent_id.shape[-1]], np.int64), "minus_one"),
-        ]
-        x = "x0id"
-    for i, (k, b) in enumerate(layers):
-        inits += [numpy_helper.from_array(k, f"W{i}"), numpy_helper.from_array(b, f"b{i}")]
-        nodes += [
-            helper.make_node("MatMul", [x, f"W{i}"], [f"h{i}"]),
-            helper.make_node("Add", [f"h{i}", f"b{i}"], [f"z{i}"]),
-        ]
-        x = f"z{i}"
-        if i < len(layers) - 1:
-            nodes.append(helper.make_node("LeakyRelu", [x], [f"a{i}"], alpha=LEAKY_SLOPE))
-            x = f"a{i}"
+        x = _append_agent_id(nodes, inits, agent_id)
+    x = _dense_layers(nodes, inits, layers, x)
     out = layers[-1][0].shape[1]
     nodes += [
         helper.make_node("Identity", [x], ["action"]),
@@ -133,6 +111,45 @@ def policy_graph(
     model.ir_version = min(model.ir_version, 9)  # readable by onnxruntime releases of 2024 on
     onnx.checker.check_model(model)
     return model
+
+
+def _append_agent_id(nodes: list, inits: list, agent_id: np.ndarray) -> str:
+    """Nodes that append the robot's one-hot to each row of ``x0`` (the shared
+    layout); returns the output's name."""
+    from onnx import helper, numpy_helper
+
+    inits.append(numpy_helper.from_array(np.asarray(agent_id, np.float32)[None], "agent_id"))
+    nodes += [
+        helper.make_node("Shape", ["x0"], ["x0_shape"]),
+        helper.make_node("Slice", ["x0_shape", "zero", "one"], ["batch"]),
+        helper.make_node("Concat", ["batch", "minus_one"], ["id_shape"], axis=0),
+        helper.make_node("Expand", ["agent_id", "id_shape"], ["ids"]),
+        helper.make_node("Concat", ["x0", "ids"], ["x0id"], axis=1),
+    ]
+    inits += [
+        numpy_helper.from_array(np.array([0], np.int64), "zero"),
+        numpy_helper.from_array(np.array([1], np.int64), "one"),
+        numpy_helper.from_array(np.array([agent_id.shape[-1]], np.int64), "minus_one"),
+    ]
+    return "x0id"
+
+
+def _dense_layers(nodes: list, inits: list, layers, x: str) -> str:
+    """The MLP's nodes on ``x`` (leaky ReLU between layers, none after the
+    last); returns the output's name."""
+    from onnx import helper, numpy_helper
+
+    for i, (k, b) in enumerate(layers):
+        inits += [numpy_helper.from_array(k, f"W{i}"), numpy_helper.from_array(b, f"b{i}")]
+        nodes += [
+            helper.make_node("MatMul", [x, f"W{i}"], [f"h{i}"]),
+            helper.make_node("Add", [f"h{i}", f"b{i}"], [f"z{i}"]),
+        ]
+        x = f"z{i}"
+        if i < len(layers) - 1:
+            nodes.append(helper.make_node("LeakyRelu", [x], [f"a{i}"], alpha=LEAKY_SLOPE))
+            x = f"a{i}"
+    return x
 
 
 _UNITS = {"h": "m", "theta": "rad", "q": "rad", "qd": "rad/s", "v": "m/s", "omega": "rad/s",

@@ -125,72 +125,14 @@ class Randomizer:
         self.cfg = cfg
         self.num_agents = num_agents
         payload = index.payload_body
-        prefixes = tuple(f"a{i}_" for i in range(num_agents))
-        robot_bodies = np.array(
-            [b for b in range(model.nbody) if model.body(b).name.startswith(prefixes)]
-        )
-        geoms = {model.geom(g).name: g for g in range(model.ngeom)}
-        ground = [index.terrain_geom, *index.foot_geoms.ravel()]
-        carrying = [geoms["payload"]] + [
-            geoms[f"a{i}_{n}"] for i in range(num_agents)
-            for n in ("support_x", "support_y", "trunk_collision")
-        ]  # fmt: skip
-        acts = index.actuators.ravel()
+        writes, robot_bodies = _model_writes(cfg, model, index, num_agents)
         self.num_bodies = robot_bodies.size
         self._robot_of_act = np.repeat(np.arange(num_agents), index.actuators.shape[1])
-
-        def flat(field: str, rows, cols=None) -> np.ndarray:
-            shape = getattr(model, field).shape
-            rows = np.atleast_1d(np.asarray(rows))
-            if len(shape) == 1:
-                return rows
-            cols = np.arange(shape[1]) if cols is None else np.atleast_1d(cols)
-            return (rows[:, None] * shape[1] + cols[None, :]).ravel()
-
-        # (quantity, model field, flat indices into it); "1/q": scales as 1 / q.
-        writes: list[tuple[str, str, np.ndarray]] = []
-
-        def write(quantity: str, field: str, rows, cols=None) -> None:
-            writes.append((quantity, field, flat(field, rows, cols)))
-
-        if cfg.payload_mass_range:  # a free body: its inverse weights scale as 1 / mass
-            for field in ("body_mass", "body_inertia"):
-                write("payload_mass_range", field, payload)
-            write("payload_mass_range", "dof_M0", index.payload_qvel)
-            write("1/payload_mass_range", "body_invweight0", payload)
-            write("1/payload_mass_range", "dof_invweight0", index.payload_qvel)
-        if cfg.payload_com_offset:
-            # MuJoCo C skips the inertial offset of a body compiled with its
-            # inertia at its origin ("sameframe"); MJX always applies it.
-            # Clearing the flag on the environment's own model makes both
-            # read the drawn offset.
-            model.body_sameframe[payload] = mujoco.mjtSameFrame.mjSAMEFRAME_NONE
-            write("payload_com_offset", "body_ipos", payload, 0)
-        if cfg.ground_friction:
-            write("ground_friction", "geom_friction", ground, 0)
-        if cfg.payload_friction:
-            write("payload_friction", "geom_friction", carrying, 0)
-        if cfg.link_mass_scale:
-            for field in ("body_mass", "body_inertia"):
-                write("link_mass_scale", field, robot_bodies)
-        if cfg.payload_mass_range or cfg.link_mass_scale:  # every body's subtree mass
-            write("subtree", "body_subtreemass", np.arange(model.nbody))
-        if cfg.stiffness_scale:
-            write("stiffness_scale", "actuator_gainprm", acts, 0)
-            write("stiffness_scale", "actuator_biasprm", acts, 1)
-        if cfg.damping_scale:
-            write("damping_scale", "actuator_biasprm", acts, 2)
-        if cfg.torque_scale:
-            write("torque_scale", "actuator_forcerange", acts)
         self._writes = [
             (q, f, i, np.asarray(getattr(model, f)).ravel()[i].copy()) for q, f, i in writes
         ]
         self._payload_mass0 = float(model.body_mass[payload])
-        # descendant[i, j] = 1 where body j is in body i's subtree (i itself included).
-        descendant = np.eye(model.nbody)
-        for j in range(model.nbody - 1, 0, -1):  # children follow their parents
-            descendant[model.body_parentid[j]] += descendant[j]
-        self._descendant = (descendant > 0).astype(np.float32)
+        self._descendant = _descendants(model)
 
         # One (field, indices) per model field, in first-written order.
         fields: dict[str, list[np.ndarray]] = {}
@@ -272,3 +214,75 @@ class Randomizer:
             views = self._views[id(model)] = (model, flat)
         for view, (_, idx), part in zip(views[1], self.fields, self._parts, strict=True):
             view[idx] = values[part]
+
+
+def _flat_indices(model: mujoco.MjModel, field: str, rows, cols=None) -> np.ndarray:
+    """Flat indices into ``model.<field>`` of ``rows`` (and ``cols``: all if None)."""
+    shape = getattr(model, field).shape
+    rows = np.atleast_1d(np.asarray(rows))
+    if len(shape) == 1:
+        return rows
+    cols = np.arange(shape[1]) if cols is None else np.atleast_1d(cols)
+    return (rows[:, None] * shape[1] + cols[None, :]).ravel()
+
+
+def _model_writes(cfg: RandomizeConfig, model: mujoco.MjModel, index, num_agents: int):
+    """What ``cfg`` changes: ``[(quantity, model field, flat indices)]`` (quantity
+    "1/q": scales as 1 / q; "subtree": the bodies' subtree masses), and the
+    robots' bodies.  Clears the payload's "sameframe" flag where its centre of
+    mass is drawn."""
+    payload = index.payload_body
+    prefixes = tuple(f"a{i}_" for i in range(num_agents))
+    robot_bodies = np.array(
+        [b for b in range(model.nbody) if model.body(b).name.startswith(prefixes)]
+    )
+    geoms = {model.geom(g).name: g for g in range(model.ngeom)}
+    ground = [index.terrain_geom, *index.foot_geoms.ravel()]
+    carrying = [geoms["payload"]] + [
+        geoms[f"a{i}_{n}"] for i in range(num_agents)
+        for n in ("support_x", "support_y", "trunk_collision")
+    ]  # fmt: skip
+    acts = index.actuators.ravel()
+    writes: list[tuple[str, str, np.ndarray]] = []
+
+    def write(quantity: str, field: str, rows, cols=None) -> None:
+        writes.append((quantity, field, _flat_indices(model, field, rows, cols)))
+
+    if cfg.payload_mass_range:  # a free body: its inverse weights scale as 1 / mass
+        for field in ("body_mass", "body_inertia"):
+            write("payload_mass_range", field, payload)
+        write("payload_mass_range", "dof_M0", index.payload_qvel)
+        write("1/payload_mass_range", "body_invweight0", payload)
+        write("1/payload_mass_range", "dof_invweight0", index.payload_qvel)
+    if cfg.payload_com_offset:
+        # MuJoCo C skips the inertial offset of a body compiled with its
+        # inertia at its origin ("sameframe"); MJX always applies it.
+        # Clearing the flag on the environment's own model makes both
+        # read the drawn offset.
+        model.body_sameframe[payload] = mujoco.mjtSameFrame.mjSAMEFRAME_NONE
+        write("payload_com_offset", "body_ipos", payload, 0)
+    if cfg.ground_friction:
+        write("ground_friction", "geom_friction", ground, 0)
+    if cfg.payload_friction:
+        write("payload_friction", "geom_friction", carrying, 0)
+    if cfg.link_mass_scale:
+        for field in ("body_mass", "body_inertia"):
+            write("link_mass_scale", field, robot_bodies)
+    if cfg.payload_mass_range or cfg.link_mass_scale:  # every body's subtree mass
+        write("subtree", "body_subtreemass", np.arange(model.nbody))
+    if cfg.stiffness_scale:
+        write("stiffness_scale", "actuator_gainprm", acts, 0)
+        write("stiffness_scale", "actuator_biasprm", acts, 1)
+    if cfg.damping_scale:
+        write("damping_scale", "actuator_biasprm", acts, 2)
+    if cfg.torque_scale:
+        write("torque_scale", "actuator_forcerange", acts)
+    return writes, robot_bodies
+
+
+def _descendants(model: mujoco.MjModel) -> np.ndarray:
+    """``[i, j]`` = 1 where body j is in body i's subtree (i itself included)."""
+    descendant = np.eye(model.nbody)
+    for j in range(model.nbody - 1, 0, -1):  # children follow their parents
+        descendant[model.body_parentid[j]] += descendant[j]
+    return (descendant > 0).astype(np.float32)

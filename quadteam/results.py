@@ -254,7 +254,20 @@ def plot_comparison(out_stem: Path, out: Path | None = None) -> Path:
         ax.set_xlim(-0.6, len(layouts) - 0.4)
         ax.set_ylabel(label)
     axes[0].set_yscale("log")
-    ax = axes[2]
+    _plot_knees(axes[2], rows, layouts)
+    fig.suptitle(f"{out_stem.name}: {rows[0]['payload_mass']:g} kg, "
+                 f"{rows[0]['forward_speed']:g} m/s, "
+                 f"{'mean' if rows[0]['deterministic'] else 'stochastic'} policy")  # fmt: skip
+    fig.tight_layout()
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=110, format=Path(out).suffix[1:] or "png")
+    plt.close(fig)
+    return out
+
+
+def _plot_knees(ax, rows: list[dict], layouts: list[str]) -> None:
+    """Episode 0's left-front knee angle of every robot, for each layout's first
+    run whose trajectory is kept (masked after the episode ends)."""
     for x, layout in enumerate(layouts):
         for r in (r for r in rows if r["layout"] == layout):
             path = Path(r["run"]) / "eval" / r["trajectory"]
@@ -272,11 +285,3 @@ def plot_comparison(out_stem: Path, out: Path | None = None) -> Path:
     ax.set_ylabel("left-front knee (rad), every agent")
     if ax.lines:
         ax.legend(fontsize=7)
-    fig.suptitle(f"{out_stem.name}: {rows[0]['payload_mass']:g} kg, "
-                 f"{rows[0]['forward_speed']:g} m/s, "
-                 f"{'mean' if rows[0]['deterministic'] else 'stochastic'} policy")  # fmt: skip
-    fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=110, format=Path(out).suffix[1:] or "png")
-    plt.close(fig)
-    return out

@@ -307,6 +307,14 @@ def build_spec(cfg: SceneConfig, flat: bool = False) -> mujoco.MjSpec:
         pos=[0, 0, 6], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
     )
 
+    _add_robots(spec, cfg, ref_terrain, ref_payload, friction)
+    _add_payload(spec, cfg, ref_payload, friction)
+    _add_view(spec)
+    return spec
+
+
+def _add_robots(spec: mujoco.MjSpec, cfg: SceneConfig, ref_terrain, ref_payload, friction) -> None:
+    """One robot at each payload vertex, named ``a<i>_...``, with the scene's contacts."""
     xml = ROBOT_XML.read_text()
     vertices = cfg.vertices
     for i, (x, y) in enumerate(vertices):
@@ -321,6 +329,9 @@ def build_spec(cfg: SceneConfig, flat: bool = False) -> mujoco.MjSpec:
         frame = spec.worldbody.add_frame(pos=[x, y, 0.0])
         spec.attach(robot, prefix=f"a{i}_", frame=frame)
 
+
+def _add_payload(spec: mujoco.MjSpec, cfg: SceneConfig, solref, friction) -> None:
+    """The payload: a free box resting on the robots' supports."""
     payload = spec.worldbody.add_body(name="payload", pos=[0, 0, cfg.payload_rest_height])
     payload.add_freejoint(name="payload_root")
     half = [0.5 * s for s in cfg.payload_size]
@@ -332,11 +343,15 @@ def build_spec(cfg: SceneConfig, flat: bool = False) -> mujoco.MjSpec:
         contype=2,
         conaffinity=0,
         friction=friction,
-        solref=ref_payload,
+        solref=solref,
         rgba=[0.35, 0.45, 0.8, 0.6],
         group=1,
     )
     payload.add_site(name="payload_center")
+
+
+def _add_view(spec: mujoco.MjSpec) -> None:
+    """The chase camera and the sun that lights the terrain for video."""
     # Camera following the team (its centre of mass) from behind and to the
     # left, low enough to look under the 4 x 4 m payload at the robots' legs:
     # 6.6 m from the centre, 1.4 m up, looking 9 degrees down.
@@ -350,7 +365,6 @@ def build_spec(cfg: SceneConfig, flat: bool = False) -> mujoco.MjSpec:
     spec.worldbody.add_light(name="sun", pos=[0.0, 0.0, 8.0], dir=[0.3, 0.2, -1.0],
                              type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
                              diffuse=[0.6, 0.6, 0.6])  # fmt: skip
-    return spec
 
 
 def _add_terrain(spec: mujoco.MjSpec, cfg: SceneConfig, solref, friction, flat: bool) -> None:

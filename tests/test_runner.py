@@ -189,6 +189,17 @@ def test_fine_tuning_starts_from_the_given_policy(runs_c, tmp_path):
                     "--run-dir", str(reset)])  # fmt: skip
     with np.load(reset / "policy.npz") as f:
         np.testing.assert_allclose(np.exp(f["policy/['log_std']"]), 0.3, rtol=1e-5)
+    # A config file's [network] init_std resets it too (a recipe's file says it
+    # once; config.json would otherwise record a std the policy never had).
+    cfg_file = tmp_path / "fine.toml"
+    cfg_file.write_text((train_cli.CONFIG_DIR / "cpu.toml").read_text()
+                        + "\n[network]\ninit_std = 0.25\n")  # fmt: skip
+    by_file = tmp_path / "by_file"
+    train_cli.main([*args, "--config", str(cfg_file), "--init-from", str(whole / "policy.npz"),
+                    "--run-dir", str(by_file)])  # fmt: skip
+    with np.load(by_file / "policy.npz") as f:
+        np.testing.assert_allclose(np.exp(f["policy/['log_std']"]), 0.25, rtol=1e-5)
+    assert json.loads((by_file / runner.INIT_FILE).read_text())["reset_std"] == 0.25
 
 
 def test_fine_tuning_refusals_are_named(runs_c, tmp_path):

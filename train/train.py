@@ -99,7 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hidden", default=None, help="network widths, e.g. 128,256,256")
     p.add_argument(
         "--init-std", type=float, default=None,
-        help="initial standard deviation of the Gaussian policy (NetworkConfig.init_std)",
+        help="initial standard deviation of the Gaussian policy (NetworkConfig.init_std); "
+        "with --init-from, the loaded policy's std is reset to it (so is a config file's "
+        "[network] init_std)",
     )  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -117,6 +119,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--payload-mass", type=float, default=None, metavar="KG",
         help="the payload's mass (the same as --env payload_mass=KG)",
     )  # fmt: skip
+    _add_train_fields(p)
+    _add_distributed(p)
+    return p
+
+
+def _add_train_fields(p: argparse.ArgumentParser) -> None:
+    """A flag for each ``TrainConfig`` field."""
     # One spelling for every CLI's flags: words joined by hyphens
     # (--num-envs, as evaluate's --payload-mass); the field's own name
     # (--num_envs) is read too.
@@ -129,6 +138,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--policy", dest="layout", action=_Renamed, default=None, help="old name of --layout"
     )
+
+
+def _add_distributed(p: argparse.ArgumentParser) -> None:
+    """The flags of a run of several processes."""
     d = p.add_argument_group(
         "several processes (one per host)",
         "start the same command on every host; process 0 writes the run.  Without these flags "
@@ -149,7 +162,6 @@ def build_parser() -> argparse.ArgumentParser:
         "--heartbeat-timeout", type=int, default=None, metavar="SECONDS",
         help="how long the others wait on a silent process before they stop (JAX's default: 100)",
     )  # fmt: skip
-    return p
 
 
 def _join(args) -> None:
@@ -413,86 +425,24 @@ def main(argv: list[str] | None = None) -> dict:
     restore_interrupts()  # past the imports, Ctrl-C is KeyboardInterrupt again
     args = build_parser().parse_args(_attach_negative_numbers(argv))
     _join(args)
+    if args.resume is not None:
+        return _resume(args)
     try:
-        if args.resume is not None:
-            scenario_cfg, train_cfg = runner.load_config(args.resume)
-            overrides = _resume_overrides(args, train_cfg)
-            changed = {k: v for k, v in overrides.items() if v != getattr(train_cfg, k)}
-            old_cfg, train_cfg = train_cfg, dataclasses.replace(train_cfg, **overrides)
-            try:  # refused before anything is built or rewritten (runner.train checks again)
-                # (process 0's lock alone: the others train in its run)
-                runner.check_resume(args.resume, train_cfg, check_lock=distributed.is_primary())
-            except runner.RunFinished as e:
-                _say(str(e), flush=True)
-                return {}
-            except (runner.NothingToResume, runner.MetricsUnreadable, runner.RunDirInUse,
-                    runner.RunStorageError) as e:  # fmt: skip
-                raise SystemExit(f"error: {e}") from None
-            # Said once config.json records them (runner.save_config).
-            notes = tuple(f"resume: {k} changes to {v!r}" for k, v in changed.items())
-            notes += _ceiling_note(args.resume, old_cfg, train_cfg)
-            if args.backend is not None:  # the physics may change on resume (sim-to-sim)
-                scenario_cfg = dataclasses.replace(
-                    scenario_cfg, backend=physics.resolve_backend(args.backend)
-                )
-            env = shared_env(scenario_cfg)
-            # The evaluation the run was started with, unless --final-eval says otherwise.
-            final_eval = _final_eval_episodes(
-                args.final_eval if args.final_eval is not None
-                else runner.load_run_info(args.resume).get("final_eval_episodes", 0)
-            )  # fmt: skip
-            time_limit = _time_limit(args.time_limit)
-            _check_same_run(env, train_cfg, time_limit)
-            return _run(env, train_cfg, args.resume, True, args, time_limit,
-                        final_eval=final_eval, notes=notes)  # fmt: skip
-
         file_cfg = _read_config(args.config or "cpu")
         scenario = args.scenario or file_cfg.get("scenario", "straight")
-        env_overrides = dict(file_cfg.get("env", {}))
-        for item in args.env:
-            if "=" not in item:
-                raise SystemExit(f"error: --env {item!r}: expected NAME=VALUE")
-            name, value = item.split("=", 1)
-            env_overrides[name.strip()] = _parse_value(value.strip())
-        if args.payload_mass is not None:  # over the config file's; beside --env, one of them
-            if any(item.split("=", 1)[0].strip() == "payload_mass" for item in args.env):
-                raise SystemExit("error: --payload-mass and --env payload_mass=... name the "
-                                 "same quantity: give one")  # fmt: skip
-            env_overrides["payload_mass"] = args.payload_mass
-        fields = dict(file_cfg.get("train", {}))
-        if "policy" in fields and "layout" not in fields:
-            print("note: [train] policy is now layout", file=sys.stderr, flush=True)
-            fields["layout"] = fields.pop("policy")
-        for f in dataclasses.fields(TrainConfig):
-            if f.name != "network" and getattr(args, f.name) is not None:
-                fields[f.name] = getattr(args, f.name)
-        net = dict(file_cfg.get("network", {}))
-        if args.hidden:
-            net["hidden"] = _hidden(args.hidden)
-        if "hidden" in net:
-            net["hidden"] = tuple(net["hidden"])
-        if args.init_std is not None:
-            net["init_std"] = args.init_std
-        train_cfg = TrainConfig(**fields, network=NetworkConfig(**net))
+        train_cfg = _train_config(args, file_cfg)
         time_limit = _time_limit(
             args.time_limit if args.time_limit is not None else file_cfg.get("time_limit_s")
         )
         final_eval = _final_eval_episodes(
             args.final_eval if args.final_eval is not None else file_cfg.get("final_eval_episodes")
         )
-        given = [b for b in (args.backend, env_overrides.pop("backend", None),
-                             file_cfg.get("backend")) if b is not None]  # fmt: skip
-        for b in given:  # each spelling is checked, the first one wins
-            physics.resolve_backend(b)
-        backend = given[0] if given else None
-        # Recorded resolved in config.json: the run says which physics trained it.
-        env_overrides["backend"] = physics.resolve_backend(backend or "auto")
-        env = shared_env(load_scenario(scenario, **env_overrides))
+        env = shared_env(load_scenario(scenario, **_env_overrides(args, file_cfg)))
         runner.check_layout_reads(env.config.observation, train_cfg.layout)
         init = None
         init_from = args.init_from or file_cfg.get("init_from")  # the config's: a chain
         if init_from is not None:
-            init = runner.WarmStart.of(init_from, reset_std=args.init_std)
+            init = runner.WarmStart.of(init_from, reset_std=_reset_std(args, file_cfg))
     except (ValueError, TypeError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
     _check_same_run(env, train_cfg, time_limit)
@@ -506,8 +456,94 @@ def main(argv: list[str] | None = None) -> dict:
     _say(f"run directory: {run_dir} (physics: {env.backend})", flush=True)
     if time_limit is not None:
         _say(f"time limit: {time_limit:.0f} s of training (compilation excluded)", flush=True)
-    last = _run(env, train_cfg, run_dir, False, args, time_limit, init, final_eval)
-    return last
+    return _run(env, train_cfg, run_dir, False, args, time_limit, init, final_eval)
+
+
+def _resume(args) -> dict:
+    """``--resume RUN``: the run's own config with what may change on resume."""
+    try:
+        scenario_cfg, train_cfg = runner.load_config(args.resume)
+        overrides = _resume_overrides(args, train_cfg)
+        changed = {k: v for k, v in overrides.items() if v != getattr(train_cfg, k)}
+        old_cfg, train_cfg = train_cfg, dataclasses.replace(train_cfg, **overrides)
+        try:  # refused before anything is built or rewritten (runner.train checks again)
+            # (process 0's lock alone: the others train in its run)
+            runner.check_resume(args.resume, train_cfg, check_lock=distributed.is_primary())
+        except runner.RunFinished as e:
+            _say(str(e), flush=True)
+            return {}
+        except (runner.NothingToResume, runner.MetricsUnreadable, runner.RunDirInUse,
+                runner.RunStorageError) as e:  # fmt: skip
+            raise SystemExit(f"error: {e}") from None
+        # Said once config.json records them (runner.save_config).
+        notes = tuple(f"resume: {k} changes to {v!r}" for k, v in changed.items())
+        notes += _ceiling_note(args.resume, old_cfg, train_cfg)
+        if args.backend is not None:  # the physics may change on resume (sim-to-sim)
+            scenario_cfg = dataclasses.replace(
+                scenario_cfg, backend=physics.resolve_backend(args.backend)
+            )
+        env = shared_env(scenario_cfg)
+        # The evaluation the run was started with, unless --final-eval says otherwise.
+        final_eval = _final_eval_episodes(
+            args.final_eval if args.final_eval is not None
+            else runner.load_run_info(args.resume).get("final_eval_episodes", 0)
+        )  # fmt: skip
+        time_limit = _time_limit(args.time_limit)
+    except (ValueError, TypeError, FileNotFoundError) as e:
+        raise SystemExit(f"error: {e}") from None
+    _check_same_run(env, train_cfg, time_limit)
+    return _run(env, train_cfg, args.resume, True, args, time_limit,
+                final_eval=final_eval, notes=notes)  # fmt: skip
+
+
+def _env_overrides(args, file_cfg: dict) -> dict:
+    """The scenario's overrides: the config file's ``[env]``, then ``--env`` and
+    ``--payload-mass``; ``backend`` resolved (config.json says which physics
+    trained the run)."""
+    env_overrides = dict(file_cfg.get("env", {}))
+    for item in args.env:
+        if "=" not in item:
+            raise SystemExit(f"error: --env {item!r}: expected NAME=VALUE")
+        name, value = item.split("=", 1)
+        env_overrides[name.strip()] = _parse_value(value.strip())
+    if args.payload_mass is not None:  # over the config file's; beside --env, one of them
+        if any(item.split("=", 1)[0].strip() == "payload_mass" for item in args.env):
+            raise SystemExit("error: --payload-mass and --env payload_mass=... name the "
+                             "same quantity: give one")  # fmt: skip
+        env_overrides["payload_mass"] = args.payload_mass
+    given = [b for b in (args.backend, env_overrides.pop("backend", None),
+                         file_cfg.get("backend")) if b is not None]  # fmt: skip
+    for b in given:  # each spelling is checked, the first one wins
+        physics.resolve_backend(b)
+    env_overrides["backend"] = physics.resolve_backend(given[0] if given else "auto")
+    return env_overrides
+
+
+def _train_config(args, file_cfg: dict) -> TrainConfig:
+    """The config file's ``[train]`` and ``[network]`` tables under the flags."""
+    fields = dict(file_cfg.get("train", {}))
+    if "policy" in fields and "layout" not in fields:
+        print("note: [train] policy is now layout", file=sys.stderr, flush=True)
+        fields["layout"] = fields.pop("policy")
+    for f in dataclasses.fields(TrainConfig):
+        if f.name != "network" and getattr(args, f.name) is not None:
+            fields[f.name] = getattr(args, f.name)
+    net = dict(file_cfg.get("network", {}))
+    if args.hidden:
+        net["hidden"] = _hidden(args.hidden)
+    if "hidden" in net:
+        net["hidden"] = tuple(net["hidden"])
+    if args.init_std is not None:
+        net["init_std"] = args.init_std
+    return TrainConfig(**fields, network=NetworkConfig(**net))
+
+
+def _reset_std(args, file_cfg: dict) -> float | None:
+    """The std a warm start's loaded policy is reset to: ``--init-std``, else the
+    config file's ``[network] init_std`` (None: the loaded policy keeps its own)."""
+    if args.init_std is not None:
+        return args.init_std
+    return file_cfg.get("network", {}).get("init_std")
 
 
 if __name__ == "__main__":

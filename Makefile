@@ -19,7 +19,17 @@ BACKENDS ?= mujoco mjx
 SCENARIOS ?= straight straight-robust
 BENCH_ARGS ?=
 
-.PHONY: setup test test-fast test-warp lint format train bench results clean
+.PHONY: help setup test test-fast test-warp lint format train bench results clean
+
+help:
+	@echo "make train [CONFIG=quick|gpu|curve|terrain|joystick|robust|anyteam] [ARGS=...]"
+	@echo "                    the recipe from scratch (~1 h on 2 cores) into runs/recipe-straight,"
+	@echo "                    then its own evaluation; CONFIG picks train/configs/<name>.toml"
+	@echo "make test           every test (~8 min on 2 cores); make test-fast: not the slow ones"
+	@echo "make results        every headline of RESULTS.md evaluated again and checked (~20 min)"
+	@echo "make bench          throughput of both physics backends (PERF.md)"
+	@echo "make setup          only the virtual environment (.venv) with the pinned dependencies"
+	@echo "make lint | format  ruff; make clean: remove .venv and caches"
 
 setup: $(STAMP)
 

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from quadteam import rundir
-from quadteam.evaluate import EvalConfig, evaluate, speed_text
+from quadteam.evaluate import EvalConfig, evaluate, speed_text, writable_dir
 from quadteam.fileio import atomic_write_text
 from quadteam.sweep import COLUMNS as SWEEP_COLUMNS
 from quadteam.sweep import row as sweep_row
@@ -121,10 +121,13 @@ def compare(
         raise ValueError("compare needs at least one run directory")
     for d in run_dirs:
         rundir.load_config(Path(d))  # every run is readable before any is evaluated
+        rundir.check_policy(Path(d))
+    writable_dir(Path(out_stem).parent)  # before the evaluations, which a refusal would lose
     rows = []
     for i, d in enumerate(run_dirs, 1):
+        # Each run's own eval/ (a committed run's: runs/results/<run>/eval).
         summary = evaluate(Path(d), ec, video=False)
-        rows.append(run_row(Path(d), summary))
+        rows.append({**run_row(Path(d), summary), "eval_dir": summary["out_dir"]})
         r = rows[-1]
         jerk = "-" if r["joint_jerk"] is None else f"{r['joint_jerk']:.3g}"
         progress(

@@ -321,7 +321,11 @@ def _resolve(key: str) -> str:
         return paths[0]
     if len(paths) > 1:
         raise ValueError(f"override {key!r} is ambiguous: name one of {', '.join(paths)}")
-    raise ValueError(f"override {key!r} names no scenario field")
+    import difflib
+
+    near = difflib.get_close_matches(key, sorted(all_paths | set(leaves)), n=3, cutoff=0.75)
+    hint = f" (did you mean {' or '.join(near)}?)" if near else ""
+    raise ValueError(f"override {key!r} names no scenario field{hint}")
 
 
 def _set_path(tree: dict, path: str, value: Any) -> None:

@@ -211,18 +211,21 @@ def evaluate(
     """Rolls out the run's final policy; writes and returns the summary.
 
     ``trajectory=False`` writes the summary alone (no ``.npz`` beside it).
-    ``out_dir`` (default ``run_dir/eval``) is checked for writing before the
-    rollout, so a read-only folder loses no work.
+    ``out_dir`` (default ``run_dir/eval``; for a run committed under
+    results/, ``runs/results/<run>/eval``: :func:`rundir.output_root`) is
+    checked for writing before the rollout, so a read-only folder loses no
+    work.
     """
     run_dir = Path(run_dir)
     trained, train_cfg = rundir.load_config(run_dir)
-    out_dir = Path(out_dir) if out_dir is not None else run_dir / "eval"
-    writable_dir(out_dir)
-    env = eval_env(run_dir, ec)
+    rundir.check_policy(run_dir)
+    out_dir = Path(out_dir) if out_dir is not None else rundir.output_root(run_dir) / "eval"
+    env = eval_env(run_dir, ec)  # a bad override is refused before any folder is made
     nets = make_networks(env, train_cfg)
     # A template of the network's shapes, made as one program (eager: ~70 compiles).
     params, stats = rundir.load_policy(run_dir, jax.jit(nets.init)(jax.random.PRNGKey(0)))
     stats = jax.tree.map(jp.asarray, stats)
+    writable_dir(out_dir)  # before the rollout, whose work a late refusal would lose
     traj = _rollout(env, nets, train_cfg.normalize_observations, params, stats, ec)
 
     summary = {
@@ -435,7 +438,7 @@ def report(summaries: list[dict], more: bool = True) -> list[str]:
             f"summaries: {out}/   policy: {run}/policy.npz",
             f"further: {py} -m train.evaluate {run} --speed V --payload-mass {mass:g} "
             "--episodes 64 --seed 1",
-            f"   or:   {py} -m train.sweep {run} --masses 5 8 10 30 --speeds {speeds}",
+            f"   or:   {py} -m train.sweep {run} --payload-mass 5 8 10 30 --speed {speeds}",
         ]
     return lines
 

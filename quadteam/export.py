@@ -215,14 +215,15 @@ def _team_description(scenario, layout: str, files: list[str], source: dict) -> 
 
 def export(run_dir: Path, out_dir: Path | None = None) -> dict[str, Any]:
     """Writes one ``robot_<i>.onnx`` per robot and ``team.json`` to ``out_dir``
-    (default ``run_dir/onnx``); returns the description.  The centralized
+    (default ``run_dir/onnx``; for a run committed under results/,
+    ``runs/results/<run>/onnx``); returns the description.  The centralized
     layout is one network for the team: ``team.onnx``, 48 outputs."""
     from quadteam.networks import LAYOUT_REGISTRY
-    from quadteam.rundir import POLICY_FILE, load_config, read_policy_arrays
+    from quadteam.rundir import POLICY_FILE, load_config, output_root, read_policy_arrays
     from quadteam.scene import STANDING_POSE
 
     run_dir = Path(run_dir)
-    out_dir = Path(out_dir) if out_dir is not None else run_dir / "onnx"
+    out_dir = Path(out_dir) if out_dir is not None else output_root(run_dir) / "onnx"
     # Read and checked as every CLI reads a run: a damaged config.json is one
     # line naming it (a file without its "train" table was a KeyError here).
     scenario, train_cfg = load_config(run_dir)

@@ -37,7 +37,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from quadteam import metrics, observations, readings, scene, spatial, targets, terrain
+from quadteam import metrics, observations, readings, rundir, scene, spatial, targets, terrain
 from quadteam.fileio import atomic_write_text
 
 TEAM_FILE, WORLD_FILE = "team.json", "world.json"  # as quadteam.export writes them
@@ -52,16 +52,20 @@ class PlayError(ValueError):
 
 def export_dir(path: Path) -> Path:
     """The export folder of ``path``: the folder itself when it holds ``team.json``,
-    else a run's ``onnx/`` (where ``train.export`` writes by default)."""
+    else a run's ``onnx/`` (where ``train.export`` writes by default; for a run
+    committed under results/, ``runs/results/<run>/onnx``)."""
     path = Path(path)
     if not path.exists():
         raise PlayError(f"{path} does not exist")
     if (path / TEAM_FILE).is_file():
         return path
-    if (path / "onnx" / TEAM_FILE).is_file():
+    onnx = rundir.output_root(path) / "onnx"  # a committed run's: under runs/results/
+    if (onnx / TEAM_FILE).is_file():
+        return onnx
+    if (path / "onnx" / TEAM_FILE).is_file():  # an export asked for beside the run
         return path / "onnx"
     if (path / "policy.npz").is_file() or (path / "config.json").is_file():
-        raise PlayError(f"{path} is a run with no exported team (no {path}/onnx/{TEAM_FILE}): "
+        raise PlayError(f"{path} is a run with no exported team (no {onnx}/{TEAM_FILE}): "
                         f"export it first with `python -m train.export {path}`")  # fmt: skip
     raise PlayError(f"{path} holds neither {TEAM_FILE} (an export) nor a run's onnx/ folder")
 

@@ -270,7 +270,7 @@ def _plot_knees(ax, rows: list[dict], layouts: list[str]) -> None:
     run whose trajectory is kept (masked after the episode ends)."""
     for x, layout in enumerate(layouts):
         for r in (r for r in rows if r["layout"] == layout):
-            path = Path(r["run"]) / "eval" / r["trajectory"]
+            path = Path(r.get("eval_dir") or Path(r["run"]) / "eval") / r["trajectory"]
             if not path.exists():
                 continue
             with np.load(path) as f:

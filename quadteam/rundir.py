@@ -19,6 +19,12 @@ or orbax (:mod:`quadteam.ppo.runner` is the loop, its checkpoints and resume
 rules).  JAX is loaded only to fit a policy file onto a network's trees
 (:func:`load_policy`); the configs' classes only where a config is read or
 written.
+
+A run committed under the repository's ``results/`` (listed in
+``results/MANIFEST.json``) is read like any other, but what an evaluation,
+sweep, comparison or export makes of it goes under ``runs/results/<its
+path>/`` unless the command names another place (:func:`output_root`): the
+tracked summaries change only when asked.
 """
 
 from __future__ import annotations
@@ -54,6 +60,9 @@ LOCK_FILE = ".lock"
 CHECKPOINT_DIR = "checkpoints"
 INIT_FILE = "init_from.json"
 _STATS_KEYS = ("normalizer/mean", "normalizer/var", "normalizer/count")
+_REPO = Path(__file__).resolve().parents[1]
+COMMITTED_DIR = _REPO / "results"  # the runs kept in the repository (its MANIFEST.json)
+SCRATCH_DIR = _REPO / "runs" / "results"  # what commands make of them (git-ignored)
 
 
 class MetricsUnreadable(ValueError):
@@ -189,6 +198,59 @@ def truncate_metrics(run_dir: Path, iteration: int) -> None:
     rows = [r for r in resume_metrics(run_dir) if r.get("iteration", 0) <= iteration]
     atomic_write_text(run_dir / METRICS_FILE, "".join(json.dumps(r) + "\n" for r in rows))
     (run_dir / METRICS_ARCHIVE).unlink(missing_ok=True)
+
+
+def committed_path(run_dir: Path) -> Path | None:
+    """``run_dir``'s path under the repository's ``results/`` where it is a
+    committed run (``results/MANIFEST.json`` beside it), else None."""
+    if not (COMMITTED_DIR / "MANIFEST.json").is_file():
+        return None
+    try:
+        rel = Path(run_dir).resolve().relative_to(COMMITTED_DIR.resolve())
+    except ValueError:
+        return None
+    return rel if rel.parts else None
+
+
+def output_root(run_dir: Path) -> Path:
+    """Where an evaluation (``eval/``), sweep (``sweep/``) or export (``onnx/``)
+    of ``run_dir`` writes unless told: the run itself, or for a committed run
+    ``runs/results/<its path>`` (git-ignored), so its tracked files stay as
+    committed."""
+    rel = committed_path(run_dir)
+    return Path(run_dir) if rel is None else SCRATCH_DIR / rel
+
+
+def shown(path: Path) -> str:
+    """``path`` relative to the working directory where it lies under it."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
+def output_note(run_dir: Path, given: Path | None, sub: str) -> str | None:
+    """One line where a committed run's output goes elsewhere by default."""
+    if given is not None or committed_path(run_dir) is None:
+        return None
+    return (f"note: {shown(run_dir)} is committed: writing to "
+            f"{shown(output_root(run_dir) / sub)} (--out {shown(Path(run_dir) / sub)} "
+            "writes beside it)")  # fmt: skip
+
+
+def check_policy(run_dir: Path) -> Path:
+    """``run_dir``'s policy file, or one line on why there is none (before any
+    environment is built or program compiled)."""
+    path = Path(run_dir)
+    path = path if path.is_file() else path / POLICY_FILE
+    if path.exists():
+        return path
+    if committed_path(path.parent) is not None:
+        raise FileNotFoundError(
+            f"{path} is missing: this committed run keeps its summaries only "
+            "(results/MANIFEST.json lists what each run keeps)"
+        )
+    raise FileNotFoundError(f"{path} is missing: train the run to its end first")
 
 
 def save_config(run_dir: Path, scenario, cfg, run_info: dict | None = None) -> None:
@@ -332,10 +394,7 @@ def load_policy(run_dir: Path, template_params: dict) -> tuple[dict, Any]:
 
     ``run_dir``: a run directory (its policy.npz) or the file itself.
     """
-    path = Path(run_dir)
-    path = path if path.is_file() else path / POLICY_FILE
-    if not path.exists():
-        raise FileNotFoundError(f"{path} is missing: train the run to its end first")
+    path = check_policy(run_dir)
     return fit_policy(read_policy_arrays(path), template_params, path)
 
 

@@ -17,6 +17,7 @@ import itertools
 import json
 from pathlib import Path
 
+from quadteam import rundir
 from quadteam.evaluate import EvalConfig, eval_scenario, evaluate, speed_text, writable_dir
 from quadteam.fileio import atomic_write_text
 
@@ -132,15 +133,18 @@ def row(summary: dict) -> dict:
 def sweep(run_dir: Path, sc: SweepConfig, progress=print, out: Path | None = None) -> list[dict]:
     """Evaluates every cell of the grid; writes and returns the table's rows.
 
-    Under ``out`` (default ``run_dir``), laid out as a run's: the table in
-    ``out/sweep/``, each cell's evaluation in ``out/eval/``.
+    Under ``out`` (default ``run_dir``; for a run committed under results/,
+    ``runs/results/<run>``: :func:`rundir.output_root`), laid out as a run's:
+    the table in ``out/sweep/``, each cell's evaluation in ``out/eval/``.
     """
     run_dir = Path(run_dir)
-    out = Path(out) if out is not None else run_dir
-    writable_dir(out / "sweep")
+    rundir.load_config(run_dir)  # a run directory, with a policy to evaluate
+    rundir.check_policy(run_dir)
+    out = Path(out) if out is not None else rundir.output_root(run_dir)
     configs = sc.cells()
     for ec in configs:  # every cell's world checked before the first is evaluated
         eval_scenario(run_dir, ec)
+    writable_dir(out / "sweep")  # a refused sweep leaves no folder behind
     rows = []
     for i, ec in enumerate(configs, 1):
         summary = evaluate(run_dir, ec, video=False, out_dir=out / "eval")

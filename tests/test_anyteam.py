@@ -167,7 +167,7 @@ def test_a_sweep_over_team_sizes_is_checked_before_it_starts(run):
         SweepConfig(masses=())
     with pytest.raises(ValueError, match="rollout.num_agents is the grid's to set"):
         SweepConfig(rollout=EvalConfig(num_agents=3))
-    with pytest.raises(SystemExit, match="--mass-per-robot and --masses each set the payload"):
+    with pytest.raises(SystemExit, match="--mass-per-robot and --payload-mass each set"):
         sweep_cli.main([str(run), "--masses", "5", "--num-agents", "3", "--mass-per-robot", "2"])
 
 

@@ -455,3 +455,68 @@ def test_a_second_evaluation_in_one_process_reuses_the_compiled_rollout(finished
     assert {k: v[1] for k, v in ev._ROLLOUTS.items()} == programs  # the same objects, no new one
     assert second != first  # its own policy, not the compiled-in first one
     assert speed(finished) == first
+
+
+# --- runs committed under results/ ----------------------------------------------
+
+
+def _committed(finished, tmp_path, monkeypatch, policy: bool = True) -> Path:
+    """``finished`` as a run committed under a repository's results/ (its
+    MANIFEST.json beside), that repository's runs/ the scratch space."""
+    from quadteam import rundir
+
+    results = tmp_path / "repo" / "results"
+    run = results / "team-S0"
+    shutil.copytree(finished, run, ignore=shutil.ignore_patterns("checkpoints", "tb", ".lock"))
+    if not policy:
+        (run / "policy.npz").unlink()
+    (results / "MANIFEST.json").write_text("{}\n")
+    monkeypatch.setattr(rundir, "COMMITTED_DIR", results)
+    monkeypatch.setattr(rundir, "SCRATCH_DIR", tmp_path / "repo" / "runs" / "results")
+    return run
+
+
+def test_a_committed_run_is_evaluated_beside_it(finished, tmp_path, monkeypatch, capsys):
+    """A newcomer's `train.evaluate results/RUN` rewrote a tracked summary of
+    the same name; compare and export wrote into results/ too.  Now what they
+    make of a committed run goes under runs/results/RUN unless --out says."""
+    from quadteam import play
+    from train import export as export_cli
+
+    run = _committed(finished, tmp_path, monkeypatch)
+    scratch = tmp_path / "repo" / "runs" / "results" / "team-S0"
+    tracked = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    rollout = ["--episodes", "2", "--backend", "mujoco"]
+    summary = evaluate_cli.main([str(run), *rollout, "--no-video"])
+    assert Path(summary["out_dir"]) == scratch / "eval"
+    assert "is committed: writing to" in capsys.readouterr().out
+    sweep_cli.main([str(run), *rollout, "--payload-mass", "8", "--name", "grid"])
+    assert (scratch / "sweep" / "grid.json").is_file() and any((scratch / "eval").glob("*.npz"))
+    rows, _ = compare_cli.main([str(run), *rollout, "--out", str(tmp_path / "cmp" / "fig")])
+    assert Path(rows[0]["eval_dir"]) == scratch / "eval"
+    export_cli.main([str(run)])
+    assert play.export_dir(run) == scratch / "onnx"
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == tracked
+    # Asked for by name, the run's own eval/ is written.
+    evaluate_cli.main([str(run), *rollout, "--no-video", "--out", str(run / "eval")])
+    assert any((run / "eval").glob("*.json"))
+
+
+def test_refused_evaluations_and_sweeps_leave_no_folder(finished, tmp_path, monkeypatch,
+                                                        capsys):  # fmt: skip
+    """`train.sweep runs/typo` said it was no run but left runs/typo/sweep/;
+    a bad --scenario left an empty --out folder; a committed run without its
+    policy was told to train to its end, after 20 s of building."""
+    with pytest.raises(SystemExit, match="config.json is missing"):
+        sweep_cli.main([str(tmp_path / "typo"), "--episodes", "1"])
+    assert not (tmp_path / "typo").exists()
+    with pytest.raises(SystemExit, match="error: .*curv"):
+        evaluate_cli.main([str(finished), "--scenario", "curv", "--out", str(tmp_path / "x")])
+    with pytest.raises(SystemExit, match="error: .*curv"):
+        sweep_cli.main([str(finished), "--scenario", "curv", "--out", str(tmp_path / "y")])
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+    run = _committed(finished, tmp_path, monkeypatch, policy=False)
+    capsys.readouterr()
+    with pytest.raises(SystemExit, match="committed run keeps its summaries only"):
+        evaluate_cli.main([str(run), "--episodes", "1"])
+    assert "evaluating" not in capsys.readouterr().out  # said before any building

@@ -14,13 +14,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from quadteam import compare, results
-from quadteam.evaluate import EvalConfig, writable_dir
+from quadteam import compare, results, rundir
+from quadteam.evaluate import EvalConfig
 from train.evaluate import add_rollout_args, os_error_line, rollout_fields
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m train.compare", description=__doc__.splitlines()[0])
     p.add_argument("run_dirs", type=Path, nargs="+")
     p.add_argument("--out", type=Path, required=True, help="file stem of the table and figure")
     p.add_argument("--payload-mass", type=float, default=8.0)
@@ -35,11 +35,14 @@ def main(argv: list[str] | None = None) -> tuple[list[dict], dict]:
     if args.out.suffix:
         raise SystemExit(f"error: --out {args.out} is a file stem (no suffix): OUT.csv, OUT.png")
     try:
-        writable_dir(args.out.parent)  # before the evaluations, which a late refusal would lose
         ec = EvalConfig(
             scenario=args.scenario, payload_mass=args.payload_mass, forward_speed=args.speed,
             **rollout_fields(args),
         )  # fmt: skip
+        for run in args.run_dirs:
+            note = rundir.output_note(run, None, "eval")
+            if note:
+                print(note, flush=True)
         rows, summary = compare.compare(args.run_dirs, ec, args.out)
     except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None

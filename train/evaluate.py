@@ -17,7 +17,7 @@ import json
 import sys
 from pathlib import Path
 
-from quadteam import physics
+from quadteam import physics, rundir
 from quadteam.evaluate import EvalConfig, _tag, evaluate, report
 from train import restore_interrupts
 
@@ -88,10 +88,22 @@ def rollout_fields(args) -> dict:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m train.evaluate", description=__doc__.splitlines()[0]
+    )
     p.add_argument("run_dir", type=Path)
-    p.add_argument("--scenario", default=None)
-    p.add_argument("--payload-mass", type=float, default=None)
+    p.add_argument(
+        "--scenario",
+        default=None,
+        help="evaluate in another scenario's world and command (default: the run's)",
+    )
+    p.add_argument(
+        "--payload-mass",
+        type=float,
+        default=None,
+        metavar="KG",
+        help="the payload's mass (default: the run's)",
+    )
     p.add_argument("--speed", type=float, default=None, help="commanded forward speed (m/s)")
     p.add_argument("--yaw-rate", type=float, default=None, help="commanded yaw rate (rad/s)")
     p.add_argument("--level", type=int, default=None, help="terrain level (zScale / 0.05)")
@@ -108,8 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-video", action="store_true")
     p.add_argument(
         "--out", type=Path, default=None, metavar="DIR",
-        help="write the summary, trajectory and video here (default RUN_DIR/eval; a run "
-        "committed under results/ keeps its tracked files unless it is named)",
+        help="write the summary, trajectory and video here (default RUN_DIR/eval; for a run "
+        "committed under results/, runs/results/RUN/eval, so its tracked summaries change "
+        "only when --out names them)",
     )  # fmt: skip
     p.add_argument("--json", action="store_true", help="print the whole summary as JSON")
     add_rollout_args(p)
@@ -125,6 +138,11 @@ def main(argv: list[str] | None = None) -> dict:
             yaw_rate=args.yaw_rate, level=args.level, terrain_seed=args.terrain_seed,
             num_agents=args.num_agents, **rollout_fields(args),
         )  # fmt: skip
+        rundir.load_config(args.run_dir)  # a run, with a policy: said before any building
+        rundir.check_policy(args.run_dir)
+        note = rundir.output_note(args.run_dir, args.out, "eval")
+        if note:
+            print(note, flush=True)
         print(f"evaluating {args.run_dir}: {ec.episodes} episodes "
               f"({'mean' if ec.deterministic else 'stochastic'} policy, "
               f"{physics.resolve_backend(ec.backend)} physics; compiling first)...",
@@ -133,7 +151,8 @@ def main(argv: list[str] | None = None) -> dict:
     except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
     except OSError as e:  # a full disk, a read-only folder, a file where a folder must be
-        raise SystemExit(f"error: {os_error_line(e, args.out or args.run_dir / 'eval')}") from None
+        where = args.out or rundir.output_root(args.run_dir) / "eval"
+        raise SystemExit(f"error: {os_error_line(e, where)}") from None
     if args.json:
         print(json.dumps(summary, indent=2))
     else:

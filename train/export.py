@@ -13,24 +13,29 @@ from pathlib import Path
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m train.export", description=__doc__.splitlines()[0])
     p.add_argument("run_dir", type=Path)
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="where to write the files (default RUN_DIR/onnx)")  # fmt: skip
+                   help="where to write the files (default RUN_DIR/onnx; for a run "
+                   "committed under results/, runs/results/RUN/onnx)")  # fmt: skip
     return p
 
 
 def main(argv: list[str] | None = None) -> dict:
     args = build_parser().parse_args(argv)
+    from quadteam import rundir
     from quadteam.export import export
 
+    note = rundir.output_note(args.run_dir, args.out, "onnx")
+    if note:
+        print(note, flush=True)
     try:
         team = export(args.run_dir, args.out)
     except (ValueError, FileNotFoundError, OSError) as e:
         raise SystemExit(f"error: {e}") from None
-    out = args.out or args.run_dir / "onnx"
+    out = args.out or rundir.output_root(args.run_dir) / "onnx"
     sizes = ", ".join(f"{f} {(out / f).stat().st_size / 1e6:.2f} MB" for f in team["files"])
-    print(f"wrote {out}/: {sizes}, team.json ({team['layout']} layout, "
+    print(f"wrote {out}/: {sizes}, team.json, world.json ({team['layout']} layout, "
           f"{team['observation']['size']} observation numbers a robot)")  # fmt: skip
     return team
 

@@ -1,4 +1,4 @@
-"""Evaluate a run over a grid: ``python -m train.sweep RUN_DIR --masses 5 8 10 30``.
+"""Evaluate a run over a grid: ``python -m train.sweep RUN_DIR --payload-mass 5 8 10 30``.
 
 Writes ``RUN_DIR/sweep/<name>.csv`` and ``.json`` (one row per payload mass x
 commanded speed x yaw rate: falls, speed and yaw-rate settling times, RMS
@@ -18,7 +18,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from quadteam import results
+from quadteam import results, rundir
 from quadteam.evaluate import EvalConfig
 from quadteam.sweep import SweepConfig, sweep
 from train import restore_interrupts
@@ -26,13 +26,14 @@ from train.evaluate import add_rollout_args, os_error_line, rollout_fields
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m train.sweep", description=__doc__.splitlines()[0])
     p.add_argument("run_dir", type=Path)
-    # The grid's quantities under train.evaluate's names too (--payload-mass,
-    # --speed, --yaw-rate), each taking a list here.
+    # The grid's quantities under train.evaluate's names (--payload-mass,
+    # --speed, --yaw-rate), each taking a list here; the old plural names are
+    # read too.
     p.add_argument(
-        "--masses",
         "--payload-mass",
+        "--masses",
         dest="masses",
         type=float,
         nargs="+",
@@ -41,9 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="payload masses (default 8)",
     )
     p.add_argument(
-        "--speeds", "--speed", dest="speeds", type=float, nargs="+", default=None, metavar="M_PER_S"
-    )
-    p.add_argument("--yaw-rates", "--yaw-rate", dest="yaw_rates", type=float, nargs="+",
+        "--speed", "--speeds", dest="speeds", type=float, nargs="+", default=None,
+        metavar="M_PER_S", help="commanded forward speeds (default: the trained range's middle)",
+    )  # fmt: skip
+    p.add_argument("--yaw-rate", "--yaw-rates", dest="yaw_rates", type=float, nargs="+",
                    default=None, metavar="RAD_PER_S")  # fmt: skip
     p.add_argument(
         "--num-agents", dest="num_agents", type=int, nargs="+", default=None, metavar="N",
@@ -52,14 +54,19 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     p.add_argument(
         "--mass-per-robot", type=float, default=None, metavar="KG",
-        help="instead of --masses: each team's payload is KG x its size (2: 8 kg for four)",
+        help="instead of --payload-mass: each team's payload is KG x its size (2: 8 kg for four)",
     )  # fmt: skip
-    p.add_argument("--scenario", default=None)
+    p.add_argument(
+        "--scenario",
+        default=None,
+        help="evaluate in another scenario's world and command (default: the run's)",
+    )
     p.add_argument("--level", type=int, default=None, help="terrain level (zScale / 0.05)")
     p.add_argument("--name", default="sweep", help="file stem under RUN_DIR/sweep/")
     p.add_argument(
         "--out", type=Path, default=None, metavar="DIR",
-        help="write the table (DIR/sweep/) and evaluations (DIR/eval/) here, not in RUN_DIR",
+        help="write the table (DIR/sweep/) and evaluations (DIR/eval/) here, not in RUN_DIR "
+        "(for a run committed under results/, the default is runs/results/RUN)",
     )  # fmt: skip
     add_rollout_args(p)
     return p
@@ -71,7 +78,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     restore_interrupts()
     try:
         if args.mass_per_robot is not None and args.masses_given:
-            raise ValueError("--mass-per-robot and --masses each set the payload: give one")
+            raise ValueError("--mass-per-robot and --payload-mass each set the payload: give one")
         sc = SweepConfig(
             masses=tuple(args.masses) if args.masses_given else None,
             num_agents=tuple(args.num_agents) if args.num_agents else (None,),
@@ -81,12 +88,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
             rollout=EvalConfig(scenario=args.scenario, level=args.level, **rollout_fields(args)),
             name=args.name,
         )
+        note = rundir.output_note(args.run_dir, args.out, "sweep")
+        if note:
+            print(note, flush=True)
         rows = sweep(args.run_dir, sc, out=args.out)
     except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
     except OSError as e:  # a full disk, a read-only folder, a file where a folder must be
         raise SystemExit(f"error: {os_error_line(e, args.out or args.run_dir)}") from None
-    root = args.out or args.run_dir
+    root = args.out or rundir.output_root(args.run_dir)
     figure = results.plot_sweep(root, args.name)
     print(f"wrote {root / 'sweep' / args.name}.csv, .json and {figure}")
     return rows

@@ -31,13 +31,13 @@ import tomllib
 from pathlib import Path
 
 from quadteam import distributed, physics
-from quadteam.config import load_scenario, parse_bool
+from quadteam.config import load_scenario, parse_bool, scenario_names
 from quadteam.env import shared_env
 
 # Imported with the rest, not when training ends: a run of an hour must not
 # read code edited while it trained (a mixed old and new module failed one).
 from quadteam.evaluate import end_of_run, report
-from quadteam.networks import NetworkConfig
+from quadteam.networks import LAYOUTS, NetworkConfig
 from quadteam.ppo import runner
 from quadteam.ppo.checkpoint import CheckpointError
 from quadteam.ppo.train import RESUMABLE, TrainConfig
@@ -75,11 +75,13 @@ def _flag_type(field: dataclasses.Field):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m train.train", description=__doc__.splitlines()[0])
     p.add_argument(
         "--config", default=None, help="train/configs/<name>.toml or a path (default: cpu)"
     )
-    p.add_argument("--scenario", default=None, help="straight, curve or terrain")
+    p.add_argument("--scenario", default=None,
+                   help=f"envs/scenarios/<name>.toml: {', '.join(scenario_names())} (default: the "
+                   "config file's, else straight)")  # fmt: skip
     p.add_argument("--run-dir", type=Path, default=None, help="default runs/<scenario>-<time>")
     p.add_argument("--resume", type=Path, default=None, help="continue this run directory")
     p.add_argument(
@@ -90,7 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
         "environments start fresh.  With --init-std the loaded policy's std is reset to that "
         "value",
     )  # fmt: skip
-    p.add_argument("--env", action="append", default=[], metavar="NAME=VALUE")
+    p.add_argument("--env", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a scenario field, dotted for a table (payload_mass=10, "
+                   "terrain.variants=100, weights.yaw_align=0.1); repeatable")  # fmt: skip
     p.add_argument(
         "--backend", choices=physics.BACKENDS, default=None,
         help="physics: mjx, mjx-warp (MJX through Warp, flat scenarios), mujoco (MuJoCo C on "
@@ -133,8 +137,9 @@ def _add_train_fields(p: argparse.ArgumentParser) -> None:
         if f.name == "network":
             continue
         names = dict.fromkeys([f"--{f.name.replace('_', '-')}", f"--{f.name}"])
+        extra = {"layout": f": one of {', '.join(LAYOUTS)}"}.get(f.name, "")
         p.add_argument(*names, dest=f.name, type=_flag_type(f), default=None,
-                       help=f"(TrainConfig.{f.name})")  # fmt: skip
+                       help=f"(TrainConfig.{f.name}){extra}")  # fmt: skip
     p.add_argument(
         "--policy", dest="layout", action=_Renamed, default=None, help="old name of --layout"
     )
@@ -394,7 +399,8 @@ def _run(
         return last
     if last:  # a resume that trained nothing returned early
         print(
-            f"done: {last.get('iteration')} iterations, {last.get('env_steps')} env steps, "
+            f"done: {_count(last.get('iteration'), 'iteration')}, {last.get('env_steps')} env "
+            "steps, "
             f"return {last.get('episode/return', float('nan')):.3f}, "
             f"{last.get('perf/steps_per_s', 0):.0f} env steps/s, "
             f"compile {last.get('perf/compile_s', 0):.1f} s; run directory {run_dir}",
@@ -437,7 +443,8 @@ def main(argv: list[str] | None = None) -> dict:
         final_eval = _final_eval_episodes(
             args.final_eval if args.final_eval is not None else file_cfg.get("final_eval_episodes")
         )
-        env = shared_env(load_scenario(scenario, **_env_overrides(args, file_cfg)))
+        overrides, auto = _env_overrides(args, file_cfg)
+        env = shared_env(load_scenario(scenario, **overrides))
         runner.check_layout_reads(env.config.observation, train_cfg.layout)
         init = None
         init_from = args.init_from or file_cfg.get("init_from")  # the config's: a chain
@@ -453,10 +460,20 @@ def main(argv: list[str] | None = None) -> dict:
         or Path("runs") / f"{scenario}-{train_cfg.layout}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
     run_dir = Path(distributed.broadcast_text(str(run_dir)))  # process 0's clock names it
-    _say(f"run directory: {run_dir} (physics: {env.backend})", flush=True)
+    how = (
+        ", by auto: no accelerator found, so MuJoCo C on the CPU"
+        if auto and env.backend == "mujoco"
+        else ""
+    )
+    _say(f"run directory: {run_dir} (physics: {env.backend}{how})", flush=True)
     if time_limit is not None:
         _say(f"time limit: {time_limit:.0f} s of training (compilation excluded)", flush=True)
     return _run(env, train_cfg, run_dir, False, args, time_limit, init, final_eval)
+
+
+def _count(n, what: str) -> str:
+    """``1 iteration``, ``2 iterations``."""
+    return f"{n} {what}{'' if n == 1 else 's'}"
 
 
 def _resume(args) -> dict:
@@ -496,10 +513,10 @@ def _resume(args) -> dict:
                 final_eval=final_eval, notes=notes)  # fmt: skip
 
 
-def _env_overrides(args, file_cfg: dict) -> dict:
+def _env_overrides(args, file_cfg: dict) -> tuple[dict, bool]:
     """The scenario's overrides: the config file's ``[env]``, then ``--env`` and
     ``--payload-mass``; ``backend`` resolved (config.json says which physics
-    trained the run)."""
+    trained the run); and whether the physics was left to ``auto``."""
     env_overrides = dict(file_cfg.get("env", {}))
     for item in args.env:
         if "=" not in item:
@@ -516,7 +533,7 @@ def _env_overrides(args, file_cfg: dict) -> dict:
     for b in given:  # each spelling is checked, the first one wins
         physics.resolve_backend(b)
     env_overrides["backend"] = physics.resolve_backend(given[0] if given else "auto")
-    return env_overrides
+    return env_overrides, (given[0] if given else "auto") == "auto"
 
 
 def _train_config(args, file_cfg: dict) -> TrainConfig:

@@ -282,6 +282,8 @@ def load_config(run_dir: Path) -> tuple[ScenarioConfig, TrainConfig]:
 
     path = Path(run_dir) / CONFIG_FILE
     if not path.exists():
+        if not Path(run_dir).exists():
+            raise FileNotFoundError(f"{run_dir} is not a run directory: it does not exist")
         raise FileNotFoundError(f"{run_dir} is not a run directory: {CONFIG_FILE} is missing")
     try:
         tree = json.loads(path.read_text())

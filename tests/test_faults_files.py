@@ -507,7 +507,7 @@ def test_refused_evaluations_and_sweeps_leave_no_folder(finished, tmp_path, monk
     """`train.sweep runs/typo` said it was no run but left runs/typo/sweep/;
     a bad --scenario left an empty --out folder; a committed run without its
     policy was told to train to its end, after 20 s of building."""
-    with pytest.raises(SystemExit, match="config.json is missing"):
+    with pytest.raises(SystemExit, match="typo is not a run directory: it does not exist"):
         sweep_cli.main([str(tmp_path / "typo"), "--episodes", "1"])
     assert not (tmp_path / "typo").exists()
     with pytest.raises(SystemExit, match="error: .*curv"):

@@ -206,7 +206,7 @@ def check_team_size(run_dir: Path, trained, train_cfg, num_agents: int | None) -
 
 def evaluate(
     run_dir: Path, ec: EvalConfig = EvalConfig(), video: bool = True, trajectory: bool = True,
-    out_dir: Path | None = None,
+    out_dir: Path | None = None, progress: bool = True,
 ) -> dict:  # fmt: skip
     """Rolls out the run's final policy; writes and returns the summary.
 
@@ -245,7 +245,7 @@ def evaluate(
             dt=env.dt,
         )
     if video:
-        summary["video"] = render_video(env, traj["qpos0"], out_dir / tag)
+        summary["video"] = render_video(env, traj["qpos0"], out_dir / tag, progress=progress)
     summary["out_dir"] = str(out_dir)
     atomic_write_text(out_dir / f"{tag}.json", json.dumps(summary, indent=2) + "\n")
     return summary
@@ -631,8 +631,9 @@ def render_frames(model, renderer, qpos: np.ndarray, progress: str | None = None
 
 
 def render_video(
-    env: TeamEnv, qpos: np.ndarray, stem: Path, fps: int = 25, size: tuple[int, int] = (480, 270)
-) -> str | None:
+    env: TeamEnv, qpos: np.ndarray, stem: Path, fps: int = 25, size: tuple[int, int] = (480, 270),
+    progress: bool = True,
+) -> str | None:  # fmt: skip
     """Renders ``qpos [T, nq]`` from the chase camera to ``stem.gif``; returns the file or None.
 
     Needs an OpenGL backend for MuJoCo's offscreen renderer: ``MUJOCO_GL=egl``
@@ -661,7 +662,8 @@ def render_video(
         return None
     every = max(1, int(round(1.0 / (fps * env.dt))))
     try:
-        frames = render_frames(model, renderer, qpos[::every], progress=f"video {stem.name}")
+        desc = f"video {stem.name}" if progress else None  # None: no bar
+        frames = render_frames(model, renderer, qpos[::every], progress=desc)
     finally:
         renderer.close()
     from PIL import Image

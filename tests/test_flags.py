@@ -32,3 +32,11 @@ def test_the_benchmark_names_its_batch_as_training_does():
     p = benchmark.build_parser()
     assert p.parse_args(["--num-envs", "256", "512"]).batch == [256, 512]
     assert p.parse_args(["--batch", "256"]).batch == [256]
+
+
+def test_every_long_command_takes_no_progress():
+    from train import compare
+
+    for parser in (train_cli.build_parser(), evaluate.build_parser(), sweep.build_parser(),
+                   compare.build_parser(), play.build_parser()):  # fmt: skip
+        assert "--no-progress" in parser._option_string_actions, parser.prog

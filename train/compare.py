@@ -26,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--payload-mass", type=float, default=8.0)
     p.add_argument("--speed", type=float, default=0.75, help="commanded forward speed (m/s)")
     p.add_argument("--scenario", default=None)
+    p.add_argument("--no-progress", action="store_true", help="no line per evaluated run")
     add_rollout_args(p)
     return p
 
@@ -43,7 +44,9 @@ def main(argv: list[str] | None = None) -> tuple[list[dict], dict]:
             note = rundir.output_note(run, None, "eval")
             if note:
                 print(note, flush=True)
-        rows, summary = compare.compare(args.run_dirs, ec, args.out)
+        quiet = lambda line: None  # noqa: E731
+        rows, summary = compare.compare(args.run_dirs, ec, args.out,
+                                        progress=quiet if args.no_progress else print)  # fmt: skip
     except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
     except OSError as e:  # a full disk, a read-only folder, a file where a folder must be

@@ -125,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
         "only when --out names them)",
     )  # fmt: skip
     p.add_argument("--json", action="store_true", help="print the whole summary as JSON")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (the video's)")
     add_rollout_args(p)
     return p
 
@@ -147,7 +148,8 @@ def main(argv: list[str] | None = None) -> dict:
               f"({'mean' if ec.deterministic else 'stochastic'} policy, "
               f"{physics.resolve_backend(ec.backend)} physics; compiling first)...",
               flush=True)  # fmt: skip
-        summary = evaluate(args.run_dir, ec, video=not args.no_video, out_dir=args.out)
+        summary = evaluate(args.run_dir, ec, video=not args.no_video, out_dir=args.out,
+                           progress=not args.no_progress)  # fmt: skip
     except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
     except OSError as e:  # a full disk, a read-only folder, a file where a folder must be

@@ -68,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="write the table (DIR/sweep/) and evaluations (DIR/eval/) here, not in RUN_DIR "
         "(for a run committed under results/, the default is runs/results/RUN)",
     )  # fmt: skip
+    p.add_argument("--no-progress", action="store_true", help="no line per evaluated cell")
     add_rollout_args(p)
     return p
 
@@ -91,7 +92,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         note = rundir.output_note(args.run_dir, args.out, "sweep")
         if note:
             print(note, flush=True)
-        rows = sweep(args.run_dir, sc, out=args.out)
+        quiet = lambda line: None  # noqa: E731
+        rows = sweep(args.run_dir, sc, out=args.out, progress=quiet if args.no_progress else print)
     except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
     except OSError as e:  # a full disk, a read-only folder, a file where a folder must be

@@ -112,16 +112,21 @@ def summarize(rows: list[dict]) -> dict[str, dict[str, Any]]:
     return out
 
 
+def check_runs(run_dirs: list[Path]) -> None:
+    """Each of ``run_dirs`` a run with its policy, or one line on the first that is not."""
+    if not run_dirs:
+        raise ValueError("compare needs at least one run directory")
+    for d in run_dirs:
+        rundir.load_config(Path(d))
+        rundir.check_policy(Path(d))
+
+
 def compare(
     run_dirs: list[Path], ec: EvalConfig, out_stem: Path, progress=print
 ) -> tuple[list[dict], dict]:
     """Evaluates every run at ``ec``; writes ``out_stem``.csv/.json (one row per run)
     and ``out_stem``-summary.json (per layout); returns both."""
-    if not run_dirs:
-        raise ValueError("compare needs at least one run directory")
-    for d in run_dirs:
-        rundir.load_config(Path(d))  # every run is readable before any is evaluated
-        rundir.check_policy(Path(d))
+    check_runs(run_dirs)  # every run is readable before any is evaluated
     writable_dir(Path(out_stem).parent)  # before the evaluations, which a refusal would lose
     rows = []
     for i, d in enumerate(run_dirs, 1):

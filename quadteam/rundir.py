@@ -229,13 +229,16 @@ def shown(path: Path) -> str:
         return str(path)
 
 
-def output_note(run_dir: Path, given: Path | None, sub: str) -> str | None:
-    """One line where a committed run's output goes elsewhere by default."""
+def output_note(run_dir: Path, given: Path | None, sub: str, beside: str | None) -> str | None:
+    """One line where a committed run's output goes elsewhere by default:
+    ``sub`` under :func:`output_root`; ``beside``: the ``--out`` (relative to
+    the run) that writes into the run itself, None where no flag does."""
     if given is not None or committed_path(run_dir) is None:
         return None
-    return (f"note: {shown(run_dir)} is committed: writing to "
-            f"{shown(output_root(run_dir) / sub)} (--out {shown(Path(run_dir) / sub)} "
-            "writes beside it)")  # fmt: skip
+    line = f"note: {shown(run_dir)} is committed: writing to {shown(output_root(run_dir) / sub)}"
+    if beside is not None:
+        line += f" (--out {shown(Path(run_dir) / beside)} writes beside it)"
+    return line
 
 
 def check_policy(run_dir: Path) -> Path:

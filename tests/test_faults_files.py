@@ -492,6 +492,7 @@ def test_a_committed_run_is_evaluated_beside_it(finished, tmp_path, monkeypatch,
     assert "is committed: writing to" in capsys.readouterr().out
     sweep_cli.main([str(run), *rollout, "--payload-mass", "8", "--name", "grid"])
     assert (scratch / "sweep" / "grid.json").is_file() and any((scratch / "eval").glob("*.npz"))
+    assert f"(--out {run} writes beside it)" in capsys.readouterr().out  # sweep's DIR: the run
     rows, _ = compare_cli.main([str(run), *rollout, "--out", str(tmp_path / "cmp" / "fig")])
     assert Path(rows[0]["eval_dir"]) == scratch / "eval"
     export_cli.main([str(run)])

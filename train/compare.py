@@ -40,8 +40,9 @@ def main(argv: list[str] | None = None) -> tuple[list[dict], dict]:
             scenario=args.scenario, payload_mass=args.payload_mass, forward_speed=args.speed,
             **rollout_fields(args),
         )  # fmt: skip
+        compare.check_runs(args.run_dirs)  # each a run with its policy, before any note
         for run in args.run_dirs:
-            note = rundir.output_note(run, None, "eval")
+            note = rundir.output_note(run, None, "eval", None)  # no flag moves them
             if note:
                 print(note, flush=True)
         quiet = lambda line: None  # noqa: E731

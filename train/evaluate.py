@@ -141,7 +141,7 @@ def main(argv: list[str] | None = None) -> dict:
         )  # fmt: skip
         rundir.load_config(args.run_dir)  # a run, with a policy: said before any building
         rundir.check_policy(args.run_dir)
-        note = rundir.output_note(args.run_dir, args.out, "eval")
+        note = rundir.output_note(args.run_dir, args.out, "eval", "eval")
         if note:
             print(note, flush=True)
         print(f"evaluating {args.run_dir}: {ec.episodes} episodes "

@@ -26,10 +26,12 @@ def main(argv: list[str] | None = None) -> dict:
     from quadteam import rundir
     from quadteam.export import export
 
-    note = rundir.output_note(args.run_dir, args.out, "onnx")
-    if note:
-        print(note, flush=True)
     try:
+        rundir.load_config(args.run_dir)  # a run, with a policy, before any note
+        rundir.check_policy(args.run_dir)
+        note = rundir.output_note(args.run_dir, args.out, "onnx", "onnx")
+        if note:
+            print(note, flush=True)
         team = export(args.run_dir, args.out)
     except (ValueError, FileNotFoundError, OSError) as e:
         raise SystemExit(f"error: {e}") from None

@@ -89,7 +89,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
             rollout=EvalConfig(scenario=args.scenario, level=args.level, **rollout_fields(args)),
             name=args.name,
         )
-        note = rundir.output_note(args.run_dir, args.out, "sweep")
+        rundir.load_config(args.run_dir)  # a run, with a policy, before any note
+        rundir.check_policy(args.run_dir)
+        # sweep's --out DIR holds DIR/sweep/ and DIR/eval/: the run itself is beside.
+        note = rundir.output_note(args.run_dir, args.out, "sweep", ".")
         if note:
             print(note, flush=True)
         quiet = lambda line: None  # noqa: E731
@@ -97,7 +100,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
     except OSError as e:  # a full disk, a read-only folder, a file where a folder must be
-        raise SystemExit(f"error: {os_error_line(e, args.out or args.run_dir)}") from None
+        where = args.out or rundir.output_root(args.run_dir)
+        raise SystemExit(f"error: {os_error_line(e, where)}") from None
     root = args.out or rundir.output_root(args.run_dir)
     figure = results.plot_sweep(root, args.name)
     print(f"wrote {root / 'sweep' / args.name}.csv, .json and {figure}")

@@ -506,11 +506,12 @@ def _resume(args) -> dict:
             else runner.load_run_info(args.resume).get("final_eval_episodes", 0)
         )  # fmt: skip
         time_limit = _time_limit(args.time_limit)
+        _check_same_run(env, train_cfg, time_limit)
+        # Inside the try, as before the split: what training refuses is one line.
+        return _run(env, train_cfg, args.resume, True, args, time_limit,
+                    final_eval=final_eval, notes=notes)  # fmt: skip
     except (ValueError, TypeError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
-    _check_same_run(env, train_cfg, time_limit)
-    return _run(env, train_cfg, args.resume, True, args, time_limit,
-                final_eval=final_eval, notes=notes)  # fmt: skip
 
 
 def _env_overrides(args, file_cfg: dict) -> tuple[dict, bool]:

@@ -117,8 +117,7 @@ def check_runs(run_dirs: list[Path]) -> None:
     if not run_dirs:
         raise ValueError("compare needs at least one run directory")
     for d in run_dirs:
-        rundir.load_config(Path(d))
-        rundir.check_policy(Path(d))
+        rundir.check_run(Path(d))
 
 
 def compare(

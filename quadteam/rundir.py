@@ -229,16 +229,25 @@ def shown(path: Path) -> str:
         return str(path)
 
 
-def output_note(run_dir: Path, given: Path | None, sub: str, beside: str | None) -> str | None:
-    """One line where a committed run's output goes elsewhere by default:
-    ``sub`` under :func:`output_root`; ``beside``: the ``--out`` (relative to
-    the run) that writes into the run itself, None where no flag does."""
+def check_run(run_dir: Path) -> None:
+    """``run_dir`` a run with its policy, or one line on why not (before any
+    environment is built, program compiled or folder made)."""
+    load_config(run_dir)
+    check_policy(run_dir)
+
+
+def say_output(run_dir: Path, given: Path | None, sub: str, beside: str | None) -> None:
+    """A CLI's start on a run it evaluates or exports: :func:`check_run`, then
+    one line where a committed run's output goes elsewhere by default (``sub``
+    under :func:`output_root`; ``beside``: the ``--out``, relative to the run,
+    that writes into the run itself, None where no flag does)."""
+    check_run(run_dir)
     if given is not None or committed_path(run_dir) is None:
-        return None
+        return
     line = f"note: {shown(run_dir)} is committed: writing to {shown(output_root(run_dir) / sub)}"
     if beside is not None:
         line += f" (--out {shown(Path(run_dir) / beside)} writes beside it)"
-    return line
+    print(line, flush=True)
 
 
 def check_policy(run_dir: Path) -> Path:

@@ -138,8 +138,7 @@ def sweep(run_dir: Path, sc: SweepConfig, progress=print, out: Path | None = Non
     the table in ``out/sweep/``, each cell's evaluation in ``out/eval/``.
     """
     run_dir = Path(run_dir)
-    rundir.load_config(run_dir)  # a run directory, with a policy to evaluate
-    rundir.check_policy(run_dir)
+    rundir.check_run(run_dir)
     out = Path(out) if out is not None else rundir.output_root(run_dir)
     configs = sc.cells()
     for ec in configs:  # every cell's world checked before the first is evaluated

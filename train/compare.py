@@ -42,9 +42,7 @@ def main(argv: list[str] | None = None) -> tuple[list[dict], dict]:
         )  # fmt: skip
         compare.check_runs(args.run_dirs)  # each a run with its policy, before any note
         for run in args.run_dirs:
-            note = rundir.output_note(run, None, "eval", None)  # no flag moves them
-            if note:
-                print(note, flush=True)
+            rundir.say_output(run, None, "eval", None)  # no flag moves them
         quiet = lambda line: None  # noqa: E731
         rows, summary = compare.compare(args.run_dirs, ec, args.out,
                                         progress=quiet if args.no_progress else print)  # fmt: skip

@@ -139,11 +139,7 @@ def main(argv: list[str] | None = None) -> dict:
             yaw_rate=args.yaw_rate, level=args.level, terrain_seed=args.terrain_seed,
             num_agents=args.num_agents, **rollout_fields(args),
         )  # fmt: skip
-        rundir.load_config(args.run_dir)  # a run, with a policy: said before any building
-        rundir.check_policy(args.run_dir)
-        note = rundir.output_note(args.run_dir, args.out, "eval", "eval")
-        if note:
-            print(note, flush=True)
+        rundir.say_output(args.run_dir, args.out, "eval", "eval")  # before any building
         print(f"evaluating {args.run_dir}: {ec.episodes} episodes "
               f"({'mean' if ec.deterministic else 'stochastic'} policy, "
               f"{physics.resolve_backend(ec.backend)} physics; compiling first)...",

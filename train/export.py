@@ -27,11 +27,7 @@ def main(argv: list[str] | None = None) -> dict:
     from quadteam.export import export
 
     try:
-        rundir.load_config(args.run_dir)  # a run, with a policy, before any note
-        rundir.check_policy(args.run_dir)
-        note = rundir.output_note(args.run_dir, args.out, "onnx", "onnx")
-        if note:
-            print(note, flush=True)
+        rundir.say_output(args.run_dir, args.out, "onnx", "onnx")
         team = export(args.run_dir, args.out)
     except (ValueError, FileNotFoundError, OSError) as e:
         raise SystemExit(f"error: {e}") from None

@@ -89,12 +89,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             rollout=EvalConfig(scenario=args.scenario, level=args.level, **rollout_fields(args)),
             name=args.name,
         )
-        rundir.load_config(args.run_dir)  # a run, with a policy, before any note
-        rundir.check_policy(args.run_dir)
         # sweep's --out DIR holds DIR/sweep/ and DIR/eval/: the run itself is beside.
-        note = rundir.output_note(args.run_dir, args.out, "sweep", ".")
-        if note:
-            print(note, flush=True)
+        rundir.say_output(args.run_dir, args.out, "sweep", ".")
         quiet = lambda line: None  # noqa: E731
         rows = sweep(args.run_dir, sc, out=args.out, progress=quiet if args.no_progress else print)
     except (ValueError, FileNotFoundError) as e:

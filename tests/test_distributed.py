@@ -167,15 +167,46 @@ def test_a_full_disk_on_process_0_stops_both_with_its_line(tmp_path):
             for p, _ in procs:
                 if p.poll() is None:
                     p.kill()
-        texts = [log.read_text() for _, log in procs]
-        for (p, _), text in zip(procs, texts, strict=True):
-            assert p.returncode not in (0, None), text[-3000:]
-            assert "Traceback" not in text, text[-3000:]
-        errors = [next((ln for ln in t.splitlines() if ln.startswith("error: ")), "")
-                  for t in texts]  # fmt: skip
-        assert errors[0].startswith("error: could not write"), texts[0][-3000:]
+        errors = _error_lines(procs)
+        assert errors[0].startswith("error: could not write"), errors
         assert "No space left on device" in errors[0] and "Kept: checkpoint" in errors[0]
         assert errors[1] == errors[0].replace("error: ", "error: process 0 ", 1), errors
+
+
+@pytest.mark.slow
+def test_a_run_process_0_cannot_claim_stops_both_at_once_with_its_line(tmp_path):
+    """Process 0 alone claims the run directory: where another training holds
+    it, the other process stops too, with process 0's line, not later (once it
+    has built and compiled) as a peer gone."""
+    from quadteam import rundir
+
+    run = tmp_path / "run"
+    held = rundir.claim(run)  # another training's, in this test's process
+    procs = []
+    try:
+        procs = _start_pair(["--run-dir", run, "--num-iterations", 2], _free_port(), tmp_path)
+        for p, _ in procs:
+            p.wait(timeout=600)  # a guard against a hang, far above the seconds it takes
+    finally:
+        held.close()
+        for p, _ in procs:
+            if p.poll() is None:
+                p.kill()
+    errors = _error_lines(procs)
+    assert errors[0] == (f"error: {run} is in use by another training (pid {os.getpid()}); "
+                         "wait for it or choose another --run-dir"), errors  # fmt: skip
+    assert errors[1] == errors[0].replace("error: ", "error: process 0 ", 1), errors
+    assert sorted(p.name for p in run.iterdir()) == [rundir.LOCK_FILE]  # nothing written
+
+
+def _error_lines(procs) -> list[str]:
+    """Each ended process's ``error:`` line; each failed, with no traceback."""
+    texts = [log.read_text() for _, log in procs]
+    for (p, _), text in zip(procs, texts, strict=True):
+        assert p.returncode not in (0, None), text[-3000:]
+        assert "Traceback" not in text, text[-3000:]
+    return [next((ln for ln in t.splitlines() if ln.startswith("error: ")), t[-2000:])
+            for t in texts]  # fmt: skip
 
 
 def test_flags_out_of_range_are_refused_before_jax_starts():
@@ -221,3 +252,41 @@ def test_importing_the_training_command_starts_no_jax_backend():
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=_env(),
                          capture_output=True, text=True, timeout=300)  # fmt: skip
     assert out.returncode == 0, out.stderr[-2000:]
+
+
+def test_a_collective_that_fails_before_training_is_one_line():
+    """A peer gone while the processes compare their configs (or share the run's
+    name) ends in one line, not JAX's many; a disagreement in its own line."""
+    import jax
+
+    from train import train
+
+    def gone(*_):
+        raise jax.errors.JaxRuntimeError("UNAVAILABLE: Connection closed by peer\n  at ...")
+
+    def differ(*_):
+        raise RuntimeError("the processes disagree on the run's config: process(es) [1] ...")
+
+    with pytest.raises(SystemExit) as e:
+        train._before_training(gone, "the run's config", "x")
+    assert str(e.value) == (
+        "error: another process of this distributed run is gone, or failed (UNAVAILABLE: "
+        "Connection closed by peer; its own log says why); nothing was trained"
+    )
+    with pytest.raises(SystemExit, match=r"^error: the processes disagree on the run's config"):
+        train._before_training(differ)
+    assert train._before_training(distributed.broadcast_text, "runs/x") == "runs/x"
+
+
+def test_alone_a_failure_on_process_0_is_raised_as_it_is(tmp_path):
+    """Alone, the agreement is no collective: process 0's own error, converted
+    to the one line a failed write before the loop gives."""
+    import errno as errno_
+
+    def full(*_):
+        raise OSError(errno_.ENOSPC, "No space left on device", str(tmp_path / "config.json"))
+
+    with pytest.raises(runner.RunStorageError, match=r"config\.json\); nothing was trained$"):
+        runner._on_primary(tmp_path, full)
+    assert runner._on_primary(tmp_path, lambda x: x + 1, 1) == 2
+    runner._agree(None)  # nothing failed: nothing raised

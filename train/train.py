@@ -306,7 +306,7 @@ def _time_limit(value):
 RUN_ERRORS = (
     FileExistsError, CheckpointError, runner.TrainingDiverged, runner.RunDirInUse,
     runner.WarmStartMismatch, runner.MetricsUnreadable, runner.RunStorageError,
-    runner.NothingToResume, runner.ProcessLost,
+    runner.NothingToResume, runner.ProcessLost, runner.ProcessFailed,
 )  # fmt: skip
 
 
@@ -412,8 +412,19 @@ def _run(
 
 def _check_same_run(env, cfg: TrainConfig, time_limit) -> None:
     """Every process trains the same thing, to the same limit (one line if not)."""
+    _before_training(distributed.check_same, "the run's config",
+                     repr((env.config, cfg, time_limit)))  # fmt: skip
+
+
+def _before_training(collective, *args):
+    """A collective before training (every process calls it); a disagreement or
+    a peer gone is one line."""
+    import jax
+
     try:
-        distributed.check_same("the run's config", repr((env.config, cfg, time_limit)))
+        return collective(*args)
+    except jax.errors.JaxRuntimeError as e:
+        raise SystemExit(f"error: {runner.peer_gone(e)}; nothing was trained") from None
     except RuntimeError as e:
         raise SystemExit(f"error: {e}") from None
 
@@ -459,7 +470,7 @@ def main(argv: list[str] | None = None) -> dict:
         or (Path(file_cfg["run_dir"]) if file_cfg.get("run_dir") else None)
         or Path("runs") / f"{scenario}-{train_cfg.layout}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
-    run_dir = Path(distributed.broadcast_text(str(run_dir)))  # process 0's clock names it
+    run_dir = Path(_before_training(distributed.broadcast_text, str(run_dir)))  # 0's clock
     how = (
         ", by auto: no accelerator found, so MuJoCo C on the CPU"
         if auto and env.backend == "mujoco"
@@ -484,8 +495,10 @@ def _resume(args) -> dict:
         changed = {k: v for k, v in overrides.items() if v != getattr(train_cfg, k)}
         old_cfg, train_cfg = train_cfg, dataclasses.replace(train_cfg, **overrides)
         try:  # refused before anything is built or rewritten (runner.train checks again)
-            # (process 0's lock alone: the others train in its run)
-            runner.check_resume(args.resume, train_cfg, check_lock=distributed.is_primary())
+            # The lock is process 0's alone, and in a distributed run its claim in
+            # runner.train is agreed on by all: there a taken run stops every process.
+            runner.check_resume(args.resume, train_cfg,
+                                check_lock=not distributed.is_multiprocess())  # fmt: skip
         except runner.RunFinished as e:
             _say(str(e), flush=True)
             return {}

@@ -77,6 +77,11 @@ class ProcessLost(RuntimeError):
     """Another process of a distributed run is gone: the collectives failed."""
 
 
+class ProcessFailed(RuntimeError):
+    """Process 0 of a distributed run failed at a step the others wait on (its
+    claim on the run directory, a write); they stop with its line."""
+
+
 class WarmStartMismatch(ValueError):
     """The policy to start from does not fit this run's networks."""
 
@@ -509,21 +514,19 @@ def train(
     if resume and init_from is not None:
         raise ValueError("init_from starts a new run; a resumed run continues its checkpoint")
     run_dir = Path(run_dir)
-    # In a distributed run process 0 owns the directory (quadteam.distributed).
-    lock = claim(run_dir) if distributed.is_primary() else None
+    lock = None
     try:
+        # In a distributed run process 0 owns the directory (quadteam.distributed).
+        lock = _on_primary(run_dir, claim, run_dir)
         with _StopOnSignal() as stop:
             last = _train(env, cfg, run_dir, resume, progress, time_limit_s, stop, init_from,
                           notes, run_info)  # fmt: skip
     except OSError as e:
-        if isinstance(e, RunStorageError) or e.errno not in _STORAGE_ERRNOS:
+        raise _start_error(e, run_dir) from None
+    except jax.errors.JaxRuntimeError as e:  # a collective outside the loop: a peer gone
+        if not distributed.is_multiprocess():
             raise
-        # A write before the loop (config.json, the metrics file): atomic, so the
-        # old file is whole; nothing was trained.
-        raise RunStorageError(
-            f"could not write in {run_dir}: {e.strerror}"
-            f"{f' ({Path(e.filename).name})' if e.filename else ''}; nothing was trained"
-        ) from None
+        raise _process_lost(e, None, run_dir) from None
     finally:
         if lock is not None:
             lock.close()  # releases the flock
@@ -594,10 +597,9 @@ def _train(
     if init_from is not None:  # before anything is written: a refusal leaves nothing
         init_from.check(env, cfg, trainer)
     primary = distributed.is_primary()  # the one process that writes the run
-    if primary:
-        _record_start(run_dir, env, cfg, resume, init_from, notes, run_info)
-    if resume:  # the others list the checkpoints once process 0 has set any aside
-        distributed.any_process(False)
+    # Agreed on by every process: the others list the checkpoints once process 0
+    # has set any aside, and stop with its line where it could not write.
+    _on_primary(run_dir, _record_start, run_dir, env, cfg, resume, init_from, notes, run_info)
     mgr = None
     if primary or resume:  # the others read a checkpoint to resume, and write none
         mgr = checkpoint.manager(run_dir / CHECKPOINT_DIR, cfg.keep_checkpoints, create=primary)
@@ -653,8 +655,9 @@ def _first_state(trainer, env, cfg, run_dir, mgr, resume, init_from, say: bool):
     elif init_from is not None:
         state = trainer.shard(init_from.apply(state))
     start = int(state.iteration)
+    if resume:
+        _on_primary(run_dir, truncate_metrics, run_dir, start)
     if resume and distributed.is_primary():
-        truncate_metrics(run_dir, start)
         print(f"resuming {run_dir} from checkpoint {start} (of {cfg.num_iterations} "
               "iterations)", flush=True)  # fmt: skip
     if say:
@@ -721,22 +724,67 @@ def _record(run_dir, mgr, writer, env, cfg, state, metrics, done_it, perf, save)
                 raise
             failed = e
     # Whether to log and save is the same on every process (the stop is agreed).
-    if not alone and (perf is not None or save) and distributed.any_process(failed is not None):
-        text = distributed.broadcast_text(str(failed) if failed is not None else "")
-        raise failed if failed is not None else RunStorageError(f"process 0 {text}")
+    if not alone and (perf is not None or save):
+        _agree(failed)
     return logged
+
+
+def _agree(failed: Exception | None) -> None:
+    """Across processes, whether process 0 failed at a step the others wait on:
+    it raises ``failed``, the others a :class:`ProcessFailed` with its line
+    (one small collective; alone: ``failed`` raised, if any)."""
+    if not distributed.is_multiprocess():
+        if failed is not None:
+            raise failed
+        return
+    if distributed.any_process(failed is not None):
+        text = distributed.broadcast_text(str(failed) if failed is not None else "")
+        raise failed if failed is not None else ProcessFailed(f"process 0 {text}")
+
+
+def _on_primary(run_dir: Path, fn, *args) -> Any:
+    """``fn(*args)`` on process 0 (None on the others): its claim on the run
+    directory, a write before the loop.  In a distributed run the others learn
+    at once that it failed, with its line, rather than later as a peer gone."""
+    failed = out = None
+    if distributed.is_primary():
+        try:
+            out = fn(*args)
+        except (OSError, RunDirInUse, MetricsUnreadable) as e:
+            failed = _start_error(e, run_dir) if isinstance(e, OSError) else e
+    _agree(failed)
+    return out
+
+
+def _start_error(e: Exception, run_dir: Path) -> Exception:
+    """A write that failed before the loop (config.json, the metrics file: each
+    atomic, so the old file is whole) as one line; nothing was trained.  An
+    OSError that is no storage failure, or already said, is returned as it is."""
+    if isinstance(e, RunStorageError) or not isinstance(e, OSError):
+        return e
+    if e.errno not in _STORAGE_ERRNOS:
+        return e
+    return RunStorageError(
+        f"could not write in {run_dir}: {e.strerror}"
+        f"{f' ({Path(e.filename).name})' if e.filename else ''}; nothing was trained"
+    )
 
 
 def _process_lost(e: Exception, mgr, run_dir: Path) -> ProcessLost:
     """A peer died or was killed: the collective that waited on it failed
     (gloo at once, on a closed connection).  What is kept, in a line."""
-    why = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), type(e).__name__)
     kept = (f"checkpoint {mgr.latest_step()} in {run_dir / CHECKPOINT_DIR}" if mgr
             else f"process 0's checkpoints in {run_dir / CHECKPOINT_DIR}")  # fmt: skip
     return ProcessLost(
-        f"another process of this distributed run is gone, or failed ({why[:200]}; its own "
-        f"log says why); stopped. Kept: {kept}; resume with --resume {run_dir} on every host"
+        f"{peer_gone(e)}; stopped. Kept: {kept}; resume with --resume {run_dir} on every host"
     )
+
+
+def peer_gone(e: Exception) -> str:
+    """A failed collective in a few words: the first line of what it says."""
+    why = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), type(e).__name__)
+    return (f"another process of this distributed run is gone, or failed ({why[:200]}; its "
+            "own log says why)")  # fmt: skip
 
 
 def _save(run_dir, mgr, env, state, done_it: int) -> None:
@@ -787,9 +835,9 @@ def _loop(env, cfg, run_dir, mgr, state, compiled, compile_s, t0, resume, progre
     window = _Window(env)
     train_start = time.perf_counter()
     try:
-        if primary:
-            purge = start + 1 if resume else None
-            writer = _write(run_dir, mgr, METRICS_FILE, MetricWriter, run_dir, purge)
+        purge = start + 1 if resume else None
+        writer = _on_primary(run_dir, _write, run_dir, mgr, METRICS_FILE, MetricWriter,
+                             run_dir, purge)  # fmt: skip
         for it in range(start, cfg.num_iterations):
             state, metrics = compiled(state)
             window.steps += cfg.env_steps_per_iteration

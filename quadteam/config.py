@@ -29,7 +29,7 @@ from quadteam.checks import (
     require,
     validate,
 )
-from quadteam.observations import OBSERVATIONS
+from quadteam.observations import OBSERVATIONS, ScanConfig
 from quadteam.physics import BACKENDS
 from quadteam.randomize import RandomizeConfig
 from quadteam.rewards import AGGREGATIONS, Sharpness, Weights
@@ -240,10 +240,13 @@ class ScenarioConfig:
 
     observation: str = "paper"
     """What each robot's network reads: ``paper`` (Section II-B: every robot's
-    46 numbers and the payload's 12, 196 for four robots) or ``local`` (its
+    46 numbers and the payload's 12, 196 for four robots), ``local`` (its
     own block, its vertex and the payload seen from its trunk, and its two
-    neighbours on the payload: 72 numbers for any team size; see
-    :mod:`quadteam.observations`)."""
+    neighbours on the payload: 72 numbers for any team size) or ``scan``
+    (the paper's row with the robot's own terrain height scan appended: 208
+    for four robots on the default grid); see :mod:`quadteam.observations`."""
+    scan: ScanConfig = ScanConfig()
+    """The grid of the terrain height scan (``observation = "scan"`` only)."""
 
     def __post_init__(self):
         validate(
@@ -257,6 +260,13 @@ class ScenarioConfig:
                 "backend": one_of(BACKENDS),
                 "reward_aggregation": one_of(AGGREGATIONS),
             },
+        )
+        require(
+            self.observation == "scan" or self.scan == ScanConfig(),
+            "scan",
+            self.scan,
+            f"sets a grid that observation={self.observation} does not read (set "
+            "observation=scan, or leave scan out)",
         )
         require(
             self.terrain.zscale_max <= self.scene.terrain_max_height,

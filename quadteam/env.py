@@ -4,7 +4,7 @@
 environment; ``jax.vmap`` them for a batch (every environment keeps its own
 terrain level, command and key in ``state.info``).  ``action`` is
 ``[num_agents, 12]``; ``state.obs`` is ``[num_agents, 196]`` (72 a robot for any
-team under ``observation = "local"``); ``state.reward``
+team under ``observation = "local"``, 208 under ``scan``); ``state.reward``
 is the team's one shared scalar.
 
 Each control step (100 Hz) sets the position actuators' targets, lets the
@@ -63,11 +63,13 @@ class TeamEnv(TeamWorld):
         sc = config.scene
         self.num_agents = sc.num_agents
         self.action_size = scene.NUM_JOINTS
-        self.observation_size = observations.observation_size(sc.num_agents, config.observation)
+        self.observation_size = observations.observation_size(
+            sc.num_agents, config.observation, config.scan
+        )
         self.dt = sc.control_dt
         resample = config.command.resample_s
         self._resample_steps = max(1, round(resample / self.dt)) if resample > 0 else 0
-        self.readout = Readout(config, self._standing)
+        self.readout = Readout(config, self._standing, self.terrain_under)
 
     # --- model and terrain --------------------------------------------------
 

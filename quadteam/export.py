@@ -154,7 +154,8 @@ def _dense_layers(nodes: list, inits: list, layers, x: str) -> str:
 
 _UNITS = {"h": "m", "theta": "rad", "q": "rad", "qd": "rad/s", "v": "m/s", "omega": "rad/s",
           "contact": "0/1", "p_R": "m", "h_tgt": "m", "v_tgt": "m/s", "e_v": "m/s",
-          "e_w": "rad/s", "s_vr": "m", "p": "m", "vertex": "m", "yaw": "rad"}  # fmt: skip
+          "e_w": "rad/s", "s_vr": "m", "p": "m", "vertex": "m", "yaw": "rad",
+          "scan": "m"}  # fmt: skip
 
 
 def _unit(name: str) -> str:
@@ -180,6 +181,11 @@ def _observation_blocks(scenario) -> tuple[list[dict], str]:
             "file i reads row i of the environment's obs: its own block first, then the "
             "others in cyclic order, then the payload (quadteam/observations.py)"
         )
+        if scenario.observation == "scan":
+            rows.append(("self", (("scan", scenario.scan.size),)))
+            what += (", then its own terrain height scan: the terrain at each of scan_points "
+                     "(x ahead, y left of its trunk, rotated by its yaw) minus the terrain "
+                     "beneath its trunk, clipped to +-1 m")  # fmt: skip
     blocks, offset = [], 0
     for who, layout in rows:
         for name, size in layout:
@@ -191,15 +197,14 @@ def _observation_blocks(scenario) -> tuple[list[dict], str]:
 
 def _team_description(scenario, layout: str, files: list[str], source: dict) -> dict[str, Any]:
     blocks, what = _observation_blocks(scenario)
+    observation = {"mode": scenario.observation, "size": sum(b["size"] for b in blocks),
+                   "row": what, "blocks": blocks}  # fmt: skip
+    if scenario.observation == "scan":  # each scan number's (x ahead, y left) of the trunk, m
+        observation["scan_points"] = [[x, y] for x in scenario.scan.x for y in scenario.scan.y]
     return {
         "files": files,
         "layout": layout,
-        "observation": {
-            "mode": scenario.observation,
-            "size": sum(b["size"] for b in blocks),
-            "row": what,
-            "blocks": blocks,
-        },
+        "observation": observation,
         "action": {
             "size": 12,
             "joints": [f"{leg}_{j}" for leg in JOINTS for j in ("HAA", "HFE", "KFE")],
@@ -275,6 +280,7 @@ def world_description(scenario) -> dict[str, Any]:
         "episode_length": scenario.episode_length,
         "action_scale": scenario.action_scale,
         "observation": scenario.observation,
+        **({"scan": dataclasses.asdict(scenario.scan)} if scenario.observation == "scan" else {}),
         "reset_joint_noise": scenario.reset_joint_noise,
         "action_delay": scenario.action_delay,  # control steps before an action acts
         # Rough ground: the top level's terrains, in terrain.npz; none on a plane.

@@ -31,14 +31,33 @@ Agent block (:data:`AGENT_LAYOUT`, offsets within the block):
 
 Payload block (:data:`PAYLOAD_LAYOUT`): p (3, world, relative to the spawn
 point), theta (3, roll pitch yaw), v (3, world), omega (3, world).
+
+Under ``observation = "scan"`` (beyond the paper; legged_gym's
+``measured_heights``) row ``i`` is the paper's row, unchanged, with robot
+``i``'s own terrain height scan appended at its end (:class:`ScanConfig`,
+:func:`scan_rows`): ``A*46 + 12 + K`` numbers, 208 for four robots on the
+default grid.
+
+=========  =====  ==========================================================
+ idx       name   meaning
+=========  =====  ==========================================================
+ A*46+12   scan   terrain height at K points of a grid in the robot's heading
+ ... +K-1         frame (x ahead, y left; point k is ``(x[k // len(y)],
+                  y[k % len(y)])``) minus the terrain height beneath its
+                  trunk (m), clipped to +-1 m; 0 everywhere on flat ground
+=========  =====  ==========================================================
 """
 
 from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 
 from quadteam import spatial, targets
 from quadteam.arrays import Array, namespace
+from quadteam.checks import validate
 
 AGENT_LAYOUT: tuple[tuple[str, int], ...] = (
     ("h", 1),
@@ -60,20 +79,23 @@ AGENT_SIZE = sum(n for _, n in AGENT_LAYOUT)  # 46
 PAYLOAD_SIZE = sum(n for _, n in PAYLOAD_LAYOUT)  # 12
 
 
-OBSERVATIONS = ("paper", "local")
-"""``ScenarioConfig.observation``: the paper's team-wide vector, or each robot's own."""
+OBSERVATIONS = ("paper", "local", "scan")
+"""``ScenarioConfig.observation``: the paper's team-wide vector, each robot's
+own, or the paper's with each robot's terrain height scan appended."""
 
 
-def observation_size(num_agents: int, mode: str = "paper") -> int:
+def observation_size(num_agents: int, mode: str = "paper", scan: ScanConfig | None = None) -> int:
     """Length of the vector each agent reads: 196 for four agents (the paper's),
-    :data:`LOCAL_SIZE` for any team (``local``)."""
+    :data:`LOCAL_SIZE` for any team (``local``), the paper's plus the K points
+    of ``scan`` (default :class:`ScanConfig`'s 12) under ``scan``."""
     if mode == "local":
         return LOCAL_SIZE
-    if mode != "paper":
+    if mode not in ("paper", "scan"):
         raise ValueError(
             f"observation={mode!r} is unknown; choose one of {', '.join(OBSERVATIONS)}"
         )
-    return num_agents * AGENT_SIZE + PAYLOAD_SIZE
+    paper = num_agents * AGENT_SIZE + PAYLOAD_SIZE
+    return paper + (scan or ScanConfig()).size if mode == "scan" else paper
 
 
 def slices(layout: tuple[tuple[str, int], ...]) -> dict[str, slice]:
@@ -281,3 +303,85 @@ def local_noise_scales(noise) -> np.ndarray:
             scale = noise.payload
         row[LOCAL_SLICES[name]] = scale
     return row
+
+
+# --- The terrain height scan: what lies ahead of each robot's feet ----------
+#
+# ``observation = "scan"``: blind on rough ground, the terrain team fell in
+# 11-16 of 64 starts at zScale 0.5, each fall a robot tipping at 1-4 s.
+# legged_gym's standard remedy is a grid of terrain heights around the
+# trunk, read in the robot's heading frame (its yaw alone: a scan does not
+# pitch with the trunk) and relative to the ground beneath it, so a robot
+# sees the step it is about to walk onto and not where on the map it is.
+
+SCAN_CLIP = 1.0
+"""The scan's values are clipped to +-this (m): what lies further above or
+below is a wall or a drop to a walking robot either way."""
+SCAN_REACH = 2.0  # a grid point further than this from the trunk (m) is no robot's scan
+
+
+def _grid_axis(v: tuple[float, ...]) -> bool:
+    """1-16 offsets, increasing (no point twice), each within reach."""
+    return 0 < len(v) <= 16 and all(abs(p) <= SCAN_REACH for p in v) and list(v) == sorted(set(v))
+
+
+_GRID_AXIS = (_grid_axis, f"needs 1-16 increasing offsets within +-{SCAN_REACH} m")
+
+
+@dataclasses.dataclass(frozen=True)
+class ScanConfig:
+    """The grid of the terrain height scan (``ScenarioConfig.scan``; read only
+    under ``observation = "scan"``): offsets from the trunk in the robot's
+    heading frame, every ``x`` with every ``y``, K = len(x) * len(y) points.
+    The default, 12 points from 0.3 m behind to 0.6 m ahead and 0.25 m to
+    either side, covers the ground under the feet of an ANYmal-sized robot
+    (Table II: a 0.55 m stance) and one stride ahead of them."""
+
+    x: tuple[float, ...] = (-0.3, 0.0, 0.3, 0.6)
+    """Offsets ahead of the trunk (m; negative: behind)."""
+    y: tuple[float, ...] = (-0.25, 0.0, 0.25)
+    """Offsets to the robot's left (m; negative: right)."""
+
+    def __post_init__(self):
+        validate(self, {"x": _GRID_AXIS, "y": _GRID_AXIS})
+
+    @property
+    def size(self) -> int:
+        """K: the scan's numbers per robot."""
+        return len(self.x) * len(self.y)
+
+    def points(self) -> np.ndarray:
+        """``[K, 2]`` (x, y) of the grid, heading frame; point k is
+        ``(x[k // len(y)], y[k % len(y)])``."""
+        gx, gy = np.meshgrid(np.asarray(self.x), np.asarray(self.y), indexing="ij")
+        return np.stack([gx.ravel(), gy.ravel()], axis=-1).astype(np.float32)
+
+
+def scan_rows(kin, terrain_under: Callable[[Array], Array], points: np.ndarray) -> Array:
+    """Every robot's terrain height scan, ``[A, K]`` (m).
+
+    Args:
+      kin: :class:`quadteam.readings.Readings` of the step (trunk positions,
+        yaws and the terrain beneath each trunk).
+      terrain_under: terrain height under world points ``[..., 2]`` of the
+        episode's terrain (``TeamWorld.terrain_height`` on its heights).
+      points: ``[K, 2]`` the grid in the heading frame (:meth:`ScanConfig.points`).
+
+    Returns:
+      The terrain height at each grid point, rotated by the robot's yaw about
+      its trunk, minus the height beneath the trunk, clipped to
+      +-:data:`SCAN_CLIP`; NumPy or JAX as the readings are.
+    """
+    jp = namespace(kin.agent_pos)
+    heading = targets.rot_z(kin.agent_euler[:, 2])  # [A, 2, 2]: heading frame -> world
+    world = kin.agent_pos[:, None, :2] + jp.einsum("aij,kj->aki", heading, points)  # [A, K, 2]
+    rise = terrain_under(world) - kin.agent_terrain[:, None]
+    return jp.clip(rise, -SCAN_CLIP, SCAN_CLIP)
+
+
+def scan_noise_scale(noise) -> float:
+    """Half-width of the scan's sensor noise (m): ``noise.payload``, the noise
+    config's one scale of a position in metres (the local view's positions of
+    the payload and the neighbours take it too); the trunk's own height has
+    none to reuse."""
+    return noise.payload

@@ -187,6 +187,8 @@ class World:
             self.action_delay = int(w.get("action_delay", 0))  # exports before it had none
             self.observation = str(w.get("observation", "paper"))
             observations.observation_size(2, self.observation)  # a ValueError if unknown
+            scan = w["scan"] if self.observation == "scan" else {}
+            self.scan = observations.ScanConfig(**{k: tuple(v) for k, v in scan.items()})
             rough = w["terrain"]
             terrain_file = None if rough is None else str(rough["file"])
         except (KeyError, TypeError, ValueError, AttributeError) as e:
@@ -244,7 +246,13 @@ class World:
         blocks, payload = observations.blocks(kin, command, tgt, self.standing)
         if self.observation == "local":
             return observations.local_rows(blocks, kin, tgt), kin
-        return observations.assemble(blocks, payload), kin
+        rows = observations.assemble(blocks, payload)
+        if self.observation == "scan":
+            under = self.heights[variant]
+            scan = observations.scan_rows(kin, lambda xy: self.height_at(under, xy),
+                                          self.scan.points())  # fmt: skip
+            rows = np.concatenate([rows, scan], axis=-1)
+        return rows, kin
 
     def events(self, kin) -> dict[str, float]:
         return readings.termination_events(kin, self.termination, self.sc.payload_rest_height)
@@ -325,7 +333,7 @@ def _load(directory: Path, payload_mass: float | None) -> tuple[Team, World]:
         world = World(directory, payload_mass)
     except ValueError as e:  # a mass the scene's rules refuse, say
         raise PlayError(str(e)) from None
-    size = observations.observation_size(world.sc.num_agents, world.observation)
+    size = observations.observation_size(world.sc.num_agents, world.observation, world.scan)
     if size != team.obs_size:
         raise PlayError(f"{WORLD_FILE} has {world.sc.num_agents} robots, whose "
                         f"{world.observation} observation is not the {team.obs_size} numbers "

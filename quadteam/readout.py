@@ -5,13 +5,15 @@ critical radii, the standing pose, the sensor noise's scales) and maps a
 step's :class:`quadteam.readings.Readings` to the tracking targets (vertex
 tracking, height adjustment, the critical line: :mod:`quadteam.targets`),
 the Table III reward terms (:mod:`quadteam.rewards`), the termination events
-and the observation (:mod:`quadteam.observations`).  Pure functions of their
+and the observation (:mod:`quadteam.observations`; under ``scan`` it also
+looks the terrain up, through the world's ``terrain_under``).  Pure functions of their
 arguments: :class:`quadteam.env.TeamEnv` calls them from reset and step.
 """
 
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jp
@@ -23,10 +25,16 @@ from quadteam.config import ScenarioConfig
 class Readout:
     """The readings -> targets, reward terms, events and observation of ``config``."""
 
-    def __init__(self, config: ScenarioConfig, standing: jax.Array):
+    def __init__(
+        self, config: ScenarioConfig, standing: jax.Array,
+        terrain_under: Callable[[dict, jax.Array], jax.Array] | None = None,
+    ):  # fmt: skip
         sc = config.scene
         self.config = config
         self.standing = standing
+        # (info, xy [..., 2]) -> the episode's terrain height there: the scan's lookups.
+        self.terrain_under = terrain_under
+        self.scan_points = config.scan.points()
         self.vertices = jp.asarray(sc.vertices)
         self.critical_radii = jp.asarray(sc.critical_radii)
         self.obs_noise_scale = observations.noise_scales(config.obs_noise)
@@ -52,8 +60,8 @@ class Readout:
         return readings.termination_events(kin, cfg.termination, cfg.scene.payload_rest_height)
 
     def observation(self, kin: readings.Readings, info: dict, tgt: dict | None = None) -> jax.Array:
-        """Every robot's observation row (the paper's, or the local one), with
-        the scenario's sensor noise when it has any."""
+        """Every robot's observation row (the paper's, the local one, or the
+        paper's with its scan), with the scenario's sensor noise when it has any."""
         tgt = self.targets(kin, info) if tgt is None else tgt
         blocks, payload = observations.blocks(kin, info["command"], tgt, self.standing)
         noisy = self.config.obs_noise.on
@@ -69,4 +77,14 @@ class Readout:
             agent_scale, payload_scale = self.obs_noise_scale
             blocks = blocks + agent_scale * draw(key_a, blocks.shape)
             payload = payload + payload_scale * draw(key_p, payload.shape)
-        return observations.assemble(blocks, payload)
+        rows = observations.assemble(blocks, payload)
+        if self.config.observation != "scan":
+            return rows
+        scan = observations.scan_rows(
+            kin, lambda xy: self.terrain_under(info, xy), self.scan_points
+        )
+        if noisy:  # each robot its own scanner: a draw per row, from a key of
+            # its own (the paper's draws stay as they were)
+            scale = observations.scan_noise_scale(self.config.obs_noise)
+            scan = scan + scale * draw(jax.random.fold_in(key_a, 1), scan.shape)
+        return jp.concatenate([rows, scan], axis=-1)

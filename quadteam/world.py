@@ -117,6 +117,10 @@ class TeamWorld:
             heights, xy, self.terrain_origin, self.config.scene.terrain_resolution
         )
 
+    def terrain_under(self, info: dict, xy: jax.Array) -> jax.Array:
+        """Height under ``xy [..., 2]`` of the terrain of ``info``'s episode."""
+        return self.terrain_height(self.heights_at(info["level"], info["variant"]), xy)
+
     def set_level(self, state: State, level: jax.Array) -> State:
         """Moves an environment to terrain ``level`` from its next episode on.
 

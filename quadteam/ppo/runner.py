@@ -29,7 +29,7 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
-from quadteam import distributed
+from quadteam import distributed, observations
 from quadteam.env import TeamEnv
 from quadteam.fileio import atomic_savez_compressed, atomic_write_text
 from quadteam.networks import LAYOUT_REGISTRY
@@ -101,6 +101,7 @@ _SAME_MEANING = {
     "train.normalize_observations": ("train", "normalize_observations"),
     "action_scale": ("scenario", "action_scale"),
     "observation": ("scenario", "observation"),
+    "scan": ("scenario", "scan"),  # the scan's grid: the same numbers of other points
     "scene.num_agents": ("scenario", "scene", "num_agents"),
 }
 # Of these, what a policy for any team may change: its team's size.
@@ -126,6 +127,9 @@ class WarmStart:
     ``reset_std`` sets every action std of the loaded policy (exploration for
     the new task); None keeps the learned one.  Built by :meth:`of`, which
     reads and checks the files once (what is applied is what was hashed).
+    A run of the scan observation may start from one of the paper's
+    (:meth:`for_env`: the same team, the scan's inputs added with zero
+    weights); any other change of observation is refused.
     """
 
     path: Path  # the policy.npz file
@@ -136,6 +140,7 @@ class WarmStart:
     reset_std: float | None = None
     critic: dict | None = None  # from the source's checkpoint: value params, opt_state
     critic_from: str | None = None  # that checkpoint, or why there is none
+    widened: int = 0  # the scan's inputs added to a paper policy (for_env), or 0
 
     @classmethod
     def of(cls, source: str | os.PathLike, reset_std: float | None = None) -> WarmStart:
@@ -177,14 +182,39 @@ class WarmStart:
         return cls(path.resolve(), arrays, hashlib.sha256(data).hexdigest(), info,
                    source_config, reset_std, critic, critic_from)  # fmt: skip
 
+    def for_env(self, env: TeamEnv) -> WarmStart:
+        """Itself, or, where ``env`` reads the scan observation and the source
+        policy the paper's of the same team, itself widened to read the scan:
+        every first dense layer (policies, critic, the critic's encoder, and
+        their Adam moments) gets zero rows for the K appended inputs and the
+        statistics mean 0 and variance 1 for them (their count the source's),
+        so the widened policy acts exactly as its source whatever the scan
+        reads.  The file and its hash stay what is recorded."""
+        paper = observations.observation_size(env.num_agents, "paper")
+        # The source's observation: the paper's in a config older than the field;
+        # unknown for a bare file (its width tells).
+        source = self.source_config if isinstance(self.source_config, dict) else {}
+        scenario = source.get("scenario")
+        recorded = scenario.get("observation", "paper") if isinstance(scenario, dict) else None
+        width = self.arrays["normalizer/mean"].shape[-1]
+        if env.config.observation != "scan" or recorded not in ("paper", None) or width != paper:
+            return self
+        k = env.observation_size - paper
+        critic = None if self.critic is None else _widen_raw(self.critic, paper, k)
+        return dataclasses.replace(self, arrays=_widen_arrays(self.arrays, paper, k),
+                                   critic=critic, widened=k)  # fmt: skip
+
     def describe(self) -> str:
         """One line: what the new run starts from."""
+        scan = (f"; the scan's {self.widened} inputs added with zero weights and unit "
+                "statistics, so it acts as its source until it learns to read them"
+                if self.widened else "")  # fmt: skip
         if self.critic is None:
             return (f"policy and observation statistics from {self.path}; the critic and "
                     f"optimizer start fresh ({self.critic_from}: --value_warmup_iterations "
-                    "fits the new critic first)")  # fmt: skip
+                    f"fits the new critic first){scan}")  # fmt: skip
         return (f"policy, observation statistics, critic and Adam's moments from "
-                f"{self.critic_from}")  # fmt: skip
+                f"{self.critic_from}{scan}")  # fmt: skip
 
     def check(self, env: TeamEnv, cfg: TrainConfig, trainer) -> None:
         """Refuses a policy that does not fit ``trainer``'s networks, or whose run's
@@ -204,11 +234,15 @@ class WarmStart:
         if not isinstance(self.source_config, dict):
             return  # a bare file: only the shapes can be checked
         new = {"train": dataclasses.asdict(cfg), "scenario": dataclasses.asdict(env.config)}
+        # Both as config.json holds them (tuples are lists there).
+        source, new = json.loads(json.dumps(self.source_config)), json.loads(json.dumps(new))
         any_team = trainer.nets.layout.any_team and env.config.observation == "local"
         for name, keys in _SAME_MEANING.items():
             if any_team and name in _ANY_TEAM_MAY_CHANGE:
                 continue
-            old, now = self.source_config, new
+            if self.widened and name in ("observation", "scan"):  # for_env's paper -> scan
+                continue
+            old, now = source, new
             for k in keys:
                 old = old.get(k) if isinstance(old, dict) else None
                 now = now.get(k) if isinstance(now, dict) else None
@@ -265,7 +299,41 @@ class WarmStart:
             "reset_std": self.reset_std,
             "std": "reset to reset_std" if self.reset_std else "the loaded policy's",
         }
+        if self.widened:  # a paper policy started on the scan observation (for_env)
+            info["scan_inputs_added"] = self.widened
         atomic_write_text(run_dir / INIT_FILE, json.dumps(info, indent=2) + "\n")
+
+
+def _zero_rows(kernel, at: int, k: int) -> np.ndarray:
+    """``kernel [..., in, out]`` with ``k`` zero input rows inserted at row ``at``."""
+    kernel = np.asarray(kernel)
+    zeros = np.zeros((*kernel.shape[:-2], k, kernel.shape[-1]), kernel.dtype)
+    return np.concatenate([kernel[..., :at, :], zeros, kernel[..., at:, :]], axis=-2)
+
+
+def _widen_arrays(arrays: dict, at: int, k: int) -> dict[str, np.ndarray]:
+    """A policy file's arrays for an observation ``k`` numbers wider at its end
+    (row ``at``: the network's inputs are the observation first, then any
+    agent index): zero rows in the first layer, statistics 0 / 1 for them."""
+    out = dict(arrays)
+    for key, value in arrays.items():
+        if key.startswith("policy/") and key.endswith("['Dense_0']['kernel']"):
+            out[key] = _zero_rows(value, at, k)
+    for key, fill in (("normalizer/mean", 0.0), ("normalizer/var", 1.0)):
+        stat = np.asarray(arrays[key])
+        out[key] = np.concatenate([stat, np.full((*stat.shape[:-1], k), fill, stat.dtype)], -1)
+    return out
+
+
+def _widen_raw(node: Any, at: int, k: int, first: bool = False) -> Any:
+    """A checkpoint's nested dicts and lists with :func:`_zero_rows` in every
+    first dense layer's kernel (the params and the Adam moments that mirror them)."""
+    if isinstance(node, dict):
+        return {key: _zero_rows(v, at, k) if first and key == "kernel"
+                else _widen_raw(v, at, k, key == "Dense_0") for key, v in node.items()}  # fmt: skip
+    if isinstance(node, list | tuple):
+        return [_widen_raw(v, at, k) for v in node]
+    return node
 
 
 def _read_critic(run_dir: Path, iteration: int | None) -> tuple[dict | None, str]:
@@ -573,12 +641,19 @@ def compile_iteration(trainer, template, env):
 
 def check_layout_reads(observation: str, layout: str) -> None:
     """A ValueError for a layout whose network cannot act on ``observation``:
-    the centralized network reads row 0, under ``local`` robot 0's own view."""
+    the centralized network reads row 0, under ``local`` robot 0's own view,
+    under ``scan`` the team with robot 0's scan alone."""
     if LAYOUT_REGISTRY[layout].joint and observation == "local":
         raise ValueError(
             f"layout={layout} reads one observation row for the whole team, and under "
             "observation=local a row is one robot's own view: use the paper observation, or "
             "a per-robot layout (pooled for any team size)"
+        )
+    if LAYOUT_REGISTRY[layout].joint and observation == "scan":
+        raise ValueError(
+            f"layout={layout} reads one observation row for the whole team, and under "
+            "observation=scan a row holds one robot's terrain scan alone: use a per-robot "
+            "layout (decentralized, shared or pooled)"
         )
 
 
@@ -595,6 +670,7 @@ def _train(
     check_layout_reads(env.config.observation, cfg.layout)
     trainer = make_train(env, cfg)
     if init_from is not None:  # before anything is written: a refusal leaves nothing
+        init_from = init_from.for_env(env)
         init_from.check(env, cfg, trainer)
     primary = distributed.is_primary()  # the one process that writes the run
     # Agreed on by every process: the others list the checkpoints once process 0

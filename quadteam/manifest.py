@@ -35,7 +35,8 @@ BACKS = {
     "fig8-polished": "row 4: decentralized against centralized (Fig. 8)",
     "terrain-finetuned-long-resumed": "row 5: rough terrain (Fig. 6); also the world test",
     "terrain-unseen-S0": "lab log 21: the terrain recipe's first run (summaries; policy dropped)",
-    "terrain-unseen-S1": "row 5b: make train CONFIG=terrain (std reset to 0.3); unseen terrain",
+    "terrain-unseen-S1": "row 5b: make train CONFIG=terrain (std reset to 0.3); unseen terrain; "
+                         "ext-2300/: 760 more iterations at zScale 0.5 (lab log 27)",
     "joystick-S0": "row 6: one policy for a joystick of speeds and turns (beyond the paper)",
     "recipe-robust-S0": "row 7: make train CONFIG=robust, randomized worlds (beyond the paper)",
     "anyteam-S0": "row 8: make train CONFIG=anyteam, one policy for teams of 3-8 robots",

@@ -317,6 +317,10 @@ def local_noise_scales(noise) -> np.ndarray:
 SCAN_CLIP = 1.0
 """The scan's values are clipped to +-this (m): what lies further above or
 below is a wall or a drop to a walking robot either way."""
+SCAN_MIN_VAR = 1e-4
+"""(1 cm)^2: the least variance :func:`scan_variance` gives a scan point, so
+that on a plane the sensor noise alone (+-2 cm at the reference) is not
+magnified into the normalizer's clip."""
 SCAN_REACH = 2.0  # a grid point further than this from the trunk (m) is no robot's scan
 
 
@@ -377,6 +381,39 @@ def scan_rows(kin, terrain_under: Callable[[Array], Array], points: np.ndarray) 
     world = kin.agent_pos[:, None, :2] + jp.einsum("aij,kj->aki", heading, points)  # [A, K, 2]
     rise = terrain_under(world) - kin.agent_terrain[:, None]
     return jp.clip(rise, -SCAN_CLIP, SCAN_CLIP)
+
+
+def scan_variance(heights: np.ndarray, origin, resolution: float, points: np.ndarray,
+                  samples: int = 4096, seed: int = 0) -> np.ndarray:  # fmt: skip
+    """``[K]`` the variance of each scan point over terrains ``heights [V, nrow,
+    ncol]``: robots placed uniformly on the map (kept the grid's reach from its
+    edges) at uniform yaws, the terrain seen at the grid's points minus the
+    ground beneath them, clipped as :func:`scan_rows` clips (NumPy), and at
+    least :data:`SCAN_MIN_VAR` (a plane's, or the sensor noise's, scale).
+    What a widened warm start gives the normalizer for the scan, so
+    the new inputs reach the network at the scale of every other one from its
+    first update, rather than under-scaled until the running statistics,
+    weighed by the source's many samples, catch up."""
+    from quadteam import terrain
+
+    rng = np.random.default_rng(seed)
+    num, nrow, ncol = heights.shape
+    reach = float(np.max(np.linalg.norm(points, axis=-1)))
+    lo = np.asarray(origin, np.float64) + reach
+    hi = np.asarray(origin, np.float64) + (np.asarray([ncol, nrow]) - 1) * resolution - reach
+    xy = rng.uniform(lo, np.maximum(hi, lo), size=(samples, 2))
+    yaw = rng.uniform(-np.pi, np.pi, size=samples)
+    which = rng.integers(0, num, size=samples)
+    c, s_ = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    at = xy[:, None, :] + np.stack([c * points[:, 0] - s_ * points[:, 1],
+                                    s_ * points[:, 0] + c * points[:, 1]], -1)  # fmt: skip
+    rises = np.empty((samples, len(points)))
+    for v in range(num):
+        mine = which == v
+        ground = terrain.height_at(heights[v], xy[mine], origin, resolution)
+        rises[mine] = terrain.height_at(heights[v], at[mine], origin, resolution) - ground[:, None]
+    var = np.clip(rises, -SCAN_CLIP, SCAN_CLIP).var(axis=0)
+    return np.maximum(var, SCAN_MIN_VAR).astype(np.float32)
 
 
 def scan_noise_scale(noise) -> float:

@@ -290,3 +290,13 @@ def test_alone_a_failure_on_process_0_is_raised_as_it_is(tmp_path):
         runner._on_primary(tmp_path, full)
     assert runner._on_primary(tmp_path, lambda x: x + 1, 1) == 2
     runner._agree(None)  # nothing failed: nothing raised
+
+
+def test_a_peer_gone_before_any_checkpoint_says_there_is_nothing_to_resume(tmp_path):
+    import jax
+
+    e = jax.errors.JaxRuntimeError("UNAVAILABLE: Connection reset by peer\n  at ...")
+    lost = str(runner._process_lost(e, None, tmp_path))
+    assert lost.endswith("stopped before any checkpoint was kept: start the run again on "
+                         "every host"), lost  # fmt: skip
+    assert "--resume" not in lost

@@ -199,7 +199,9 @@ def test_a_widened_policy_acts_as_its_source_whatever_the_scan_reads(layout):
         warm.check(env, cfg, trainer)  # unwidened, it does not fit
     state = widened.apply(trainer.init(jax.random.PRNGKey(0)))
     np.testing.assert_array_equal(state.normalizer.mean[..., 196:], 0.0)
-    np.testing.assert_array_equal(state.normalizer.var[..., 196:], 1.0)
+    # A plane: the scan's variance floor (its terrain seen nowhere but 0).
+    np.testing.assert_allclose(state.normalizer.var[..., 196:], observations.SCAN_MIN_VAR,
+                               rtol=1e-6)
     assert float(state.normalizer.count) == 1e6
     obs = jax.random.normal(jax.random.PRNGKey(1), (3, 4, 196)) * 2
     scan = jax.random.uniform(jax.random.PRNGKey(2), (3, 4, K), minval=-1, maxval=1)
@@ -334,3 +336,18 @@ def test_mjx_reads_the_same_scan(rough_scan):
     stand = jp.zeros((4, 12))
     got, want = jax.jit(mjx_env.step)(got, stand), jax.jit(rough_scan.step)(want, stand)
     np.testing.assert_allclose(got.obs[:, -K:], want.obs[:, -K:], atol=1e-3)
+
+
+def test_the_scans_statistics_for_a_widened_start_are_its_spread_over_the_terrain():
+    """On a plane tilted by g along x, the rise at grid point d seen at a uniform
+    yaw is g (cos(yaw) d_x - sin(yaw) d_y): variance g^2 |d|^2 / 2.  A level
+    plane gives the floor."""
+    res, g = 0.1, 0.2
+    x = np.arange(80) * res
+    tilted = np.broadcast_to(g * x, (60, 80))[None].astype(np.float32)  # [V=1, nrow, ncol]
+    points = ScanConfig().points()
+    var = observations.scan_variance(tilted, (0.0, 0.0), res, points, samples=20000)
+    want = g**2 * (points**2).sum(-1) / 2
+    np.testing.assert_allclose(var, np.maximum(want, observations.SCAN_MIN_VAR), rtol=0.05)
+    level = observations.scan_variance(np.zeros_like(tilted), (0.0, 0.0), res, points)
+    np.testing.assert_allclose(level, observations.SCAN_MIN_VAR, rtol=1e-6)

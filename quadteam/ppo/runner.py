@@ -186,10 +186,12 @@ class WarmStart:
         """Itself, or, where ``env`` reads the scan observation and the source
         policy the paper's of the same team, itself widened to read the scan:
         every first dense layer (policies, critic, the critic's encoder, and
-        their Adam moments) gets zero rows for the K appended inputs and the
-        statistics mean 0 and variance 1 for them (their count the source's),
-        so the widened policy acts exactly as its source whatever the scan
-        reads.  The file and its hash stay what is recorded."""
+        their Adam moments) gets zero rows for the K appended inputs, so the
+        widened policy acts exactly as its source whatever the scan reads, and
+        the statistics mean 0 and each point's variance over the top level's
+        terrains (:func:`quadteam.observations.scan_variance`; their count the
+        source's, whose weight would hold unit variances for millions of
+        steps).  The file and its hash stay what is recorded."""
         paper = observations.observation_size(env.num_agents, "paper")
         # The source's observation: the paper's in a config older than the field;
         # unknown for a bare file (its width tells).
@@ -201,13 +203,18 @@ class WarmStart:
             return self
         k = env.observation_size - paper
         critic = None if self.critic is None else _widen_raw(self.critic, paper, k)
-        return dataclasses.replace(self, arrays=_widen_arrays(self.arrays, paper, k),
+        var = observations.scan_variance(
+            env.terrain_heights[-1], env.terrain_origin, env.config.scene.terrain_resolution,
+            env.config.scan.points(),
+        )
+        return dataclasses.replace(self, arrays=_widen_arrays(self.arrays, paper, k, var),
                                    critic=critic, widened=k)  # fmt: skip
 
     def describe(self) -> str:
         """One line: what the new run starts from."""
-        scan = (f"; the scan's {self.widened} inputs added with zero weights and unit "
-                "statistics, so it acts as its source until it learns to read them"
+        scan = (f"; the scan's {self.widened} inputs added with zero weights (and their "
+                "statistics from the top level's terrains), so it acts as its source until "
+                "it learns to read them"
                 if self.widened else "")  # fmt: skip
         if self.critic is None:
             return (f"policy and observation statistics from {self.path}; the critic and "
@@ -311,17 +318,19 @@ def _zero_rows(kernel, at: int, k: int) -> np.ndarray:
     return np.concatenate([kernel[..., :at, :], zeros, kernel[..., at:, :]], axis=-2)
 
 
-def _widen_arrays(arrays: dict, at: int, k: int) -> dict[str, np.ndarray]:
+def _widen_arrays(arrays: dict, at: int, k: int, var=1.0) -> dict[str, np.ndarray]:
     """A policy file's arrays for an observation ``k`` numbers wider at its end
     (row ``at``: the network's inputs are the observation first, then any
-    agent index): zero rows in the first layer, statistics 0 / 1 for them."""
+    agent index): zero rows in the first layer, statistics mean 0 and
+    variance ``var`` (``[k]`` or a number) for them."""
     out = dict(arrays)
     for key, value in arrays.items():
         if key.startswith("policy/") and key.endswith("['Dense_0']['kernel']"):
             out[key] = _zero_rows(value, at, k)
-    for key, fill in (("normalizer/mean", 0.0), ("normalizer/var", 1.0)):
+    for key, fill in (("normalizer/mean", 0.0), ("normalizer/var", var)):
         stat = np.asarray(arrays[key])
-        out[key] = np.concatenate([stat, np.full((*stat.shape[:-1], k), fill, stat.dtype)], -1)
+        extra = np.broadcast_to(np.asarray(fill, stat.dtype), (*stat.shape[:-1], k))
+        out[key] = np.concatenate([stat, extra], -1)
     return out
 
 
@@ -849,7 +858,11 @@ def _start_error(e: Exception, run_dir: Path) -> Exception:
 def _process_lost(e: Exception, mgr, run_dir: Path) -> ProcessLost:
     """A peer died or was killed: the collective that waited on it failed
     (gloo at once, on a closed connection).  What is kept, in a line."""
-    kept = (f"checkpoint {mgr.latest_step()} in {run_dir / CHECKPOINT_DIR}" if mgr
+    latest = mgr.latest_step() if mgr else latest_intact_checkpoint(run_dir)
+    if latest is None:  # before the first checkpoint: nothing to resume
+        return ProcessLost(f"{peer_gone(e)}; stopped before any checkpoint was kept: start "
+                           "the run again on every host")  # fmt: skip
+    kept = (f"checkpoint {latest} in {run_dir / CHECKPOINT_DIR}" if mgr
             else f"process 0's checkpoints in {run_dir / CHECKPOINT_DIR}")  # fmt: skip
     return ProcessLost(
         f"{peer_gone(e)}; stopped. Kept: {kept}; resume with --resume {run_dir} on every host"

@@ -324,18 +324,22 @@ def test_a_scan_team_exports_and_plays_its_scan(rough_scan, tmp_path):
 
 
 @pytest.mark.slow
-def test_mjx_reads_the_same_scan(rough_scan):
-    """The scan is JAX of the readings: MJX's first observation is MuJoCo C's,
-    and so is the next step's scan (the same physics, to MJX's precision)."""
-    mjx_env = quadteam.make_env("terrain", zscale_max=0.1, backend="mjx", observation="scan")
-    key = jax.random.PRNGKey(6)
-    got = jax.jit(mjx_env.reset)(key, level=2)
-    want = jax.jit(rough_scan.reset)(key, level=2)
-    assert np.abs(np.asarray(want.obs[:, -K:])).max() > 0.01
-    np.testing.assert_allclose(got.obs, want.obs, atol=1e-5)
-    stand = jp.zeros((4, 12))
-    got, want = jax.jit(mjx_env.step)(got, stand), jax.jit(rough_scan.step)(want, stand)
-    np.testing.assert_allclose(got.obs[:, -K:], want.obs[:, -K:], atol=1e-3)
+def test_mjx_reads_the_same_scan(rough_scan, rough_mjx):
+    """The scan is JAX of the readings: read from MJX's physics (the suite's
+    compiled terrain team, its reset as test_physics calls it, so nothing new
+    is compiled for MJX) it is MuJoCo C's scan of the same starts."""
+    keys, levels = jax.random.split(jax.random.PRNGKey(0), 3), jp.arange(3)
+    got = rough_mjx.reset(keys, levels)
+    want = jax.jit(jax.vmap(rough_scan.reset))(keys, levels)
+    np.testing.assert_allclose(got.obs, want.obs[..., :-K], atol=1e-5)  # the paper part
+    points = rough_scan.config.scan.points()
+    env = rough_mjx.env
+    for i in range(3):
+        one = jax.tree.map(lambda x, i=i: x[i], got)
+        kin = env._read(one.data, one.info)
+        scan = observations.scan_rows(kin, lambda xy, o=one: env.terrain_under(o.info, xy), points)
+        np.testing.assert_allclose(scan, want.obs[i, :, -K:], atol=1e-5)
+    assert np.abs(np.asarray(want.obs[2, :, -K:])).max() > 0.01  # level 2 is no plane
 
 
 def test_the_scans_statistics_for_a_widened_start_are_its_spread_over_the_terrain():

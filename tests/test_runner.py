@@ -335,6 +335,9 @@ def test_compare_tabulates_runs_with_their_layout_seed_and_budget(runs_c, tmp_pa
     assert header[:6] == ["run", "layout", "seed", "iteration", "env_steps", "total_env_steps"]
     with pytest.raises(SystemExit, match="file stem"):
         compare_cli.main([str(whole), "--out", str(tmp_path / "fig8.png")])
+    # A folder that exists, as evaluate's and sweep's --out: its comparison.* files.
+    assert compare_cli.out_stem(tmp_path) == tmp_path / "comparison"
+    assert compare_cli.out_stem(out) == out  # fig8: no folder, a stem
     with pytest.raises(SystemExit, match="not a run directory"):
         compare_cli.main([str(whole), str(tmp_path / "nowhere"), "--out", str(out)])
 

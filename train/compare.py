@@ -22,7 +22,9 @@ from train.evaluate import add_rollout_args, os_error_line, rollout_fields
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m train.compare", description=__doc__.splitlines()[0])
     p.add_argument("run_dirs", type=Path, nargs="+")
-    p.add_argument("--out", type=Path, required=True, help="file stem of the table and figure")
+    p.add_argument("--out", type=Path, required=True,
+                   help="file stem of the table and figure (OUT.csv, OUT.png, ...); a folder "
+                        "that exists: its comparison.csv, comparison.png, ...")  # fmt: skip
     p.add_argument("--payload-mass", type=float, default=8.0)
     p.add_argument("--speed", type=float, default=0.75, help="commanded forward speed (m/s)")
     p.add_argument("--scenario", default=None)
@@ -31,10 +33,20 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def out_stem(out: Path) -> Path:
+    """The file stem ``--out`` names: itself, or ``OUT/comparison`` for a folder
+    that exists (evaluate's and sweep's ``--out`` is a folder); one line for a
+    name with a suffix."""
+    if out.is_dir():
+        return out / "comparison"
+    if out.suffix:
+        raise SystemExit(f"error: --out {out} is a file stem (no suffix): OUT.csv, OUT.png")
+    return out
+
+
 def main(argv: list[str] | None = None) -> tuple[list[dict], dict]:
     args = build_parser().parse_args(argv)
-    if args.out.suffix:
-        raise SystemExit(f"error: --out {args.out} is a file stem (no suffix): OUT.csv, OUT.png")
+    args.out = out_stem(args.out)
     try:
         ec = EvalConfig(
             scenario=args.scenario, payload_mass=args.payload_mass, forward_speed=args.speed,

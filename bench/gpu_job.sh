@@ -3,8 +3,11 @@
 # it goes, so a call cut short keeps what was finished:
 #
 #   bench/gpu_job.sh train OUT   the recipe sized for one GPU (straight, 8 kg,
-#                                train/configs/gpu.toml, TRAIN_S seconds of
-#                                training, default 400), checkpointed at the end,
+#                                train/configs/gpu.toml) with its schedule
+#                                shortened to TRAIN_ITERS iterations (default
+#                                200, about 300 s on one H200) to fit one call,
+#                                at most TRAIN_S seconds of training (default
+#                                400), checkpointed at the end,
 #                                then its end-of-run evaluation on MuJoCo C;
 #                                OUT gets config.json, policy.npz,
 #                                metrics.jsonl.gz, eval.tar and train.log
@@ -27,6 +30,7 @@ mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 py=${PYTHON:-python3}
 train_s=${TRAIN_S:-400}
+train_iters=${TRAIN_ITERS:-200}
 status=0
 
 log() { echo "[gpu_job $(date +%H:%M:%S)] $*" | tee -a "$out/job.log"; }
@@ -34,12 +38,12 @@ log() { echo "[gpu_job $(date +%H:%M:%S)] $*" | tee -a "$out/job.log"; }
 run_train() {
   local run=runs/gpu-straight
   rm -rf "$run"
-  log "train: ${train_s} s of training into $run"
+  log "train: ${train_iters} iterations, at most ${train_s} s of training, into $run"
   local t0=$SECONDS
   # Compilation is excluded from the time limit; allow it and the end-of-run
   # evaluation 240 s on top.
   timeout $((train_s + 240)) "$py" -m train.train --config gpu --run-dir "$run" \
-    --time-limit "$train_s" --no-progress >"$out/train.log" 2>&1
+    --num-iterations "$train_iters" --time-limit "$train_s" --no-progress >"$out/train.log" 2>&1
   local rc=$?
   log "train: exit $rc after $((SECONDS - t0)) s"
   for f in config.json policy.npz; do

@@ -38,6 +38,8 @@ BACKS = {
     "terrain-unseen-S1": "row 5b: make train CONFIG=terrain (std reset to 0.3); unseen terrain; "
                          "ext-2300/: 760 more iterations at zScale 0.5 (lab log 27)",
     "joystick-S0": "row 6: one policy for a joystick of speeds and turns (beyond the paper)",
+    "gpu-straight-H200": "row 0b: make train CONFIG=gpu at 200 iterations on one H200 (no policy)",
+    "gpu-straight-H200-mb32": "row 0b: the same with 32 minibatches, 140 iterations (no policy)",
     "recipe-robust-S0": "row 7: make train CONFIG=robust, randomized worlds (beyond the paper)",
     "anyteam-S0": "row 8: make train CONFIG=anyteam, one policy for teams of 3-8 robots",
     "seeds-straight.png": "lab log 2b: learning curves of the three straight seeds",

@@ -15,7 +15,6 @@ import dataclasses
 import math
 import tomllib
 import typing
-from pathlib import Path
 from typing import Any
 
 from quadteam.checks import (
@@ -29,14 +28,14 @@ from quadteam.checks import (
     require,
     validate,
 )
+
+# The scenario files, and names the CLIs offer, where --help reads them without JAX.
+from quadteam.choices import BACKENDS, SCENARIO_DIR, parse_bool, scenario_names  # noqa: F401
 from quadteam.observations import OBSERVATIONS, ScanConfig
-from quadteam.physics import BACKENDS
 from quadteam.randomize import RandomizeConfig
 from quadteam.rewards import AGGREGATIONS, Sharpness, Weights
 from quadteam.scene import STANDING_HEIGHT, SceneConfig
 from quadteam.terrain import TerrainConfig
-
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "envs" / "scenarios"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -276,10 +275,6 @@ class ScenarioConfig:
         )
 
 
-def scenario_names() -> list[str]:
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
-
-
 def load_scenario(name: str, **overrides: Any) -> ScenarioConfig:
     """Reads ``envs/scenarios/<name>.toml`` and applies ``overrides``."""
     path = SCENARIO_DIR / f"{name}.toml"
@@ -343,21 +338,6 @@ def _set_path(tree: dict, path: str, value: Any) -> None:
     for h in heads:
         tree = tree.setdefault(h, {})
     tree[leaf] = value
-
-
-_TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
-
-
-def parse_bool(text: str) -> bool:
-    """'1'/'true'/'yes'/'on' -> True, '0'/'false'/'no'/'off' -> False (any case).
-
-    Anything else is a ValueError: a typo such as ``--flag flase`` must not
-    silently mean False.
-    """
-    low = str(text).strip().lower()
-    if low in _TRUE or low in _FALSE:
-        return low in _TRUE
-    raise ValueError(f"{text!r} is not a boolean; use one of {'/'.join(_TRUE + _FALSE)}")
 
 
 def from_dict(cls, tree: dict, prefix: str = ""):

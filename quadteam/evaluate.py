@@ -25,6 +25,7 @@ import mujoco
 import numpy as np
 
 from quadteam import metrics, physics, rewards, rundir, spatial
+from quadteam.choices import EVAL_JOINT_NOISE
 from quadteam.config import (
     COMMAND_LIMITS,
     MAX_ACTION_DELAY,
@@ -67,7 +68,7 @@ class EvalConfig:
     terrain_seed: int | None = None
     """Seed of the terrain stack (``TerrainConfig.seed``); default the run's.
     Another seed draws terrains the policy never saw, at the same zScale."""
-    joint_noise: float = 0.05
+    joint_noise: float = EVAL_JOINT_NOISE
     """Half-width (rad) of the uniform draw added to every joint angle at each
     episode's start (``ScenarioConfig.reset_joint_noise``), so that the
     episodes of a deterministic policy differ; 0 repeats one episode on flat

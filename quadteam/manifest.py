@@ -35,8 +35,10 @@ BACKS = {
     "fig8-polished": "row 4: decentralized against centralized (Fig. 8)",
     "terrain-finetuned-long-resumed": "row 5: rough terrain (Fig. 6); also the world test",
     "terrain-unseen-S0": "lab log 21: the terrain recipe's first run (summaries; policy dropped)",
-    "terrain-unseen-S1": "row 5b: make train CONFIG=terrain (std reset to 0.3); unseen terrain; "
-                         "ext-2300/: 760 more iterations at zScale 0.5 (lab log 27)",
+    "terrain-unseen-S1": (
+        "row 5b: make train CONFIG=terrain (std reset to 0.3); unseen terrain; "
+        "ext-2300/: 760 more iterations at zScale 0.5 (lab log 27)"
+    ),
     "joystick-S0": "row 6: one policy for a joystick of speeds and turns (beyond the paper)",
     "gpu-straight-H200": "row 0b: make train CONFIG=gpu at 200 iterations on one H200 (no policy)",
     "gpu-straight-H200-mb32": "row 0b: the same with 32 minibatches, 140 iterations (no policy)",

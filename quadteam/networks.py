@@ -36,7 +36,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jp
 
-from quadteam.checks import POSITIVE, validate
+from quadteam.choices import LAYOUTS
+from quadteam.train_config import NetworkConfig  # noqa: F401 (its home before; read there)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,7 +86,8 @@ LAYOUT_REGISTRY: dict[str, Layout] = {
                pooled_critic=True),
     )
 }  # fmt: skip
-LAYOUTS = tuple(LAYOUT_REGISTRY)
+if tuple(LAYOUT_REGISTRY) != LAYOUTS:  # the names the CLIs offer without importing this
+    raise ImportError(f"quadteam.choices.LAYOUTS {LAYOUTS} must name {tuple(LAYOUT_REGISTRY)}")
 POOL_WIDTH = 64  # the pooled critic's per-robot encoding
 
 
@@ -101,26 +103,6 @@ class MLP(nn.Module):
         for width in self.hidden:
             x = nn.leaky_relu(nn.Dense(width, kernel_init=nn.initializers.orthogonal(2**0.5))(x))
         return nn.Dense(self.out, kernel_init=nn.initializers.orthogonal(self.out_scale))(x)
-
-
-@dataclasses.dataclass(frozen=True)
-class NetworkConfig:
-    """Sizes of the policy and value MLPs (Table I)."""
-
-    hidden: tuple[int, ...] = (128, 256, 256)
-    """Hidden units per layer (Table I: [128, 256, 256])."""
-    init_std: float = 0.5
-    """Initial standard deviation of the Gaussian policy (the paper gives none).
-    0.5, with the 0.5 rad action scale a 0.25 rad joint-target noise, as in
-    legged_gym's ANYmal (0.25 scale x std 1).  At 1.0 the team's entropy kept
-    rising and its per-step reward fell below standing still's for the first
-    0.7 M env steps on ``straight``; at 0.5 (and no entropy bonus) it beat
-    standing still after 2.4 M steps (docs/lab-log.md, "1. Learning: from falling to walking")."""
-
-    def __post_init__(self):
-        validate(self, {"hidden": (lambda h: len(h) > 0 and min(h) >= 1,
-                                   "needs at least one layer of >= 1 unit"),
-                        "init_std": POSITIVE})  # fmt: skip
 
 
 class TeamNetworks:

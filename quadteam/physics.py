@@ -45,9 +45,9 @@ import mujoco
 import numpy as np
 from flax import struct
 
+from quadteam.choices import BACKENDS  # noqa: F401 (the names, without JAX, for --help)
 from quadteam.mjx_import import mjx
 
-BACKENDS = ("mjx", "mjx-warp", "mujoco", "auto")
 # Warp's capacities (MuJoCo Warp sizes its buffers up front): contacts for a
 # whole batch (``naconmax``, shared out among the environments a step sees)
 # and constraint rows per environment (``njmax``).  A team on a heightfield

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 
 from quadteam.checks import NON_NEGATIVE, POSITIVE, between, one_of, require, validate
-from quadteam.networks import LAYOUTS, NetworkConfig
+from quadteam.choices import LAYOUTS
 
 LR_SCHEDULES = ("fixed", "adaptive")
 LR_BOUNDS = (1e-5, 1e-2)
@@ -43,6 +43,26 @@ _TRAIN_RULES = {
     "keep_checkpoints": POSITIVE,
     "log_every": POSITIVE,
 }
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+    """Sizes of the policy and value MLPs (Table I)."""
+
+    hidden: tuple[int, ...] = (128, 256, 256)
+    """Hidden units per layer (Table I: [128, 256, 256])."""
+    init_std: float = 0.5
+    """Initial standard deviation of the Gaussian policy (the paper gives none).
+    0.5, with the 0.5 rad action scale a 0.25 rad joint-target noise, as in
+    legged_gym's ANYmal (0.25 scale x std 1).  At 1.0 the team's entropy kept
+    rising and its per-step reward fell below standing still's for the first
+    0.7 M env steps on ``straight``; at 0.5 (and no entropy bonus) it beat
+    standing still after 2.4 M steps (docs/lab-log.md, "1. Learning: from falling to walking")."""
+
+    def __post_init__(self):
+        validate(self, {"hidden": (lambda h: len(h) > 0 and min(h) >= 1,
+                                   "needs at least one layer of >= 1 unit"),
+                        "init_std": POSITIVE})  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)

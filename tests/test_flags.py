@@ -40,3 +40,52 @@ def test_every_long_command_takes_no_progress():
     for parser in (train_cli.build_parser(), evaluate.build_parser(), sweep.build_parser(),
                    compare.build_parser(), play.build_parser()):  # fmt: skip
         assert "--no-progress" in parser._option_string_actions, parser.prog
+
+
+def test_help_answers_before_jax_or_mujoco_loads():
+    """`python -m train.X --help` prints the same help from train/flags.py and
+    exits 0 without importing JAX, MuJoCo or flax (they take seconds)."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    code = (
+        "import json, runpy, sys\n"
+        "sys.argv = [sys.argv[1], '--help']\n"
+        "try:\n"
+        "    runpy.run_module(sys.argv[0], run_name='__main__', alter_sys=True)\n"
+        "except SystemExit as e:\n"
+        "    code = e.code\n"
+        "heavy = sorted(m for m in sys.modules if m.split('.')[0] in "
+        "('jax', 'jaxlib', 'mujoco', 'flax', 'optax', 'orbax', 'brax'))\n"
+        "print(json.dumps([code, heavy]))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    from train import compare
+
+    clis = {"train.train": train_cli, "train.evaluate": evaluate, "train.sweep": sweep,
+            "train.compare": compare}  # fmt: skip
+    for cli, module in clis.items():
+        parser = module.build_parser
+        r = subprocess.run([sys.executable, "-c", code, cli], capture_output=True, text=True,
+                           env=env, cwd=root)  # fmt: skip
+        *text, last = r.stdout.strip().splitlines()
+        assert json.loads(last) == [0, []], (cli, r.stderr[-2000:])
+        assert "\n".join(text) == parser().format_help().strip(), cli
+
+
+def test_help_is_asked_for_only_before_a_double_dash():
+    from train import asks_for_help
+
+    assert asks_for_help(["run", "-h"]) and asks_for_help(["--hel"]) and asks_for_help(["--help"])
+    assert not asks_for_help(["run", "--", "-h"])
+    assert not asks_for_help(["--hidden", "64"])
+
+
+def test_the_layouts_the_flags_offer_are_the_networks():
+    from quadteam import choices, networks
+
+    assert choices.LAYOUTS == tuple(networks.LAYOUT_REGISTRY)

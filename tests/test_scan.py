@@ -200,8 +200,9 @@ def test_a_widened_policy_acts_as_its_source_whatever_the_scan_reads(layout):
     state = widened.apply(trainer.init(jax.random.PRNGKey(0)))
     np.testing.assert_array_equal(state.normalizer.mean[..., 196:], 0.0)
     # A plane: the scan's variance floor (its terrain seen nowhere but 0).
-    np.testing.assert_allclose(state.normalizer.var[..., 196:], observations.SCAN_MIN_VAR,
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        state.normalizer.var[..., 196:], observations.SCAN_MIN_VAR, rtol=1e-6
+    )
     assert float(state.normalizer.count) == 1e6
     obs = jax.random.normal(jax.random.PRNGKey(1), (3, 4, 196)) * 2
     scan = jax.random.uniform(jax.random.PRNGKey(2), (3, 4, K), minval=-1, maxval=1)

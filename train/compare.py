@@ -10,27 +10,18 @@ the same seeds of each layout trained on the same budget.
 
 from __future__ import annotations
 
-import argparse
+if __name__ == "__main__":  # Ctrl-C while JAX loads: one line; --help before it loads
+    from train import exit_quietly_while_starting
+
+    exit_quietly_while_starting("compare")
+
 import sys
 from pathlib import Path
 
 from quadteam import compare, results, rundir
 from quadteam.evaluate import EvalConfig
-from train.evaluate import add_rollout_args, os_error_line, rollout_fields
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m train.compare", description=__doc__.splitlines()[0])
-    p.add_argument("run_dirs", type=Path, nargs="+")
-    p.add_argument("--out", type=Path, required=True,
-                   help="file stem of the table and figure (OUT.csv, OUT.png, ...); a folder "
-                        "that exists: its comparison.csv, comparison.png, ...")  # fmt: skip
-    p.add_argument("--payload-mass", type=float, default=8.0)
-    p.add_argument("--speed", type=float, default=0.75, help="commanded forward speed (m/s)")
-    p.add_argument("--scenario", default=None)
-    p.add_argument("--no-progress", action="store_true", help="no line per evaluated run")
-    add_rollout_args(p)
-    return p
+from train.evaluate import os_error_line, rollout_fields
+from train.flags import compare_parser as build_parser
 
 
 def out_stem(out: Path) -> Path:

@@ -9,68 +9,19 @@ per cell, as the paper's Figs. 4-7 draw it).
 
 from __future__ import annotations
 
-if __name__ == "__main__":  # Ctrl-C while JAX loads: one line, not a traceback
+if __name__ == "__main__":  # Ctrl-C while JAX loads: one line; --help before it loads
     from train import exit_quietly_while_starting
 
-    exit_quietly_while_starting()
+    exit_quietly_while_starting("sweep")
 
-import argparse
 import sys
-from pathlib import Path
 
 from quadteam import results, rundir
 from quadteam.evaluate import EvalConfig
 from quadteam.sweep import SweepConfig, sweep
 from train import restore_interrupts
-from train.evaluate import add_rollout_args, os_error_line, rollout_fields
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m train.sweep", description=__doc__.splitlines()[0])
-    p.add_argument("run_dir", type=Path)
-    # The grid's quantities under train.evaluate's names (--payload-mass,
-    # --speed, --yaw-rate), each taking a list here; the old plural names are
-    # read too.
-    p.add_argument(
-        "--payload-mass",
-        "--masses",
-        dest="masses",
-        type=float,
-        nargs="+",
-        default=None,
-        metavar="KG",
-        help="payload masses (default 8)",
-    )
-    p.add_argument(
-        "--speed", "--speeds", dest="speeds", type=float, nargs="+", default=None,
-        metavar="M_PER_S", help="commanded forward speeds (default: the trained range's middle)",
-    )  # fmt: skip
-    p.add_argument("--yaw-rate", "--yaw-rates", dest="yaw_rates", type=float, nargs="+",
-                   default=None, metavar="RAD_PER_S")  # fmt: skip
-    p.add_argument(
-        "--num-agents", dest="num_agents", type=int, nargs="+", default=None, metavar="N",
-        help="team sizes (default: the run's; others need a policy trained with "
-        "--env observation=local --layout pooled)",
-    )  # fmt: skip
-    p.add_argument(
-        "--mass-per-robot", type=float, default=None, metavar="KG",
-        help="instead of --payload-mass: each team's payload is KG x its size (2: 8 kg for four)",
-    )  # fmt: skip
-    p.add_argument(
-        "--scenario",
-        default=None,
-        help="evaluate in another scenario's world and command (default: the run's)",
-    )
-    p.add_argument("--level", type=int, default=None, help="terrain level (zScale / 0.05)")
-    p.add_argument("--name", default="sweep", help="file stem under RUN_DIR/sweep/")
-    p.add_argument(
-        "--out", type=Path, default=None, metavar="DIR",
-        help="write the table (DIR/sweep/) and evaluations (DIR/eval/) here, not in RUN_DIR "
-        "(for a run committed under results/, the default is runs/results/RUN)",
-    )  # fmt: skip
-    p.add_argument("--no-progress", action="store_true", help="no line per evaluated cell")
-    add_rollout_args(p)
-    return p
+from train.evaluate import os_error_line, rollout_fields
+from train.flags import sweep_parser as build_parser
 
 
 def main(argv: list[str] | None = None) -> list[dict]:

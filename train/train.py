@@ -15,12 +15,11 @@ one per host (:mod:`quadteam.distributed`).
 
 from __future__ import annotations
 
-if __name__ == "__main__":  # Ctrl-C while JAX loads: one line, not a traceback
+if __name__ == "__main__":  # Ctrl-C while JAX loads: one line; --help before it loads
     from train import exit_quietly_while_starting
 
-    exit_quietly_while_starting()
+    exit_quietly_while_starting("train")
 
-import argparse
 import dataclasses
 import os
 import re
@@ -31,17 +30,18 @@ import tomllib
 from pathlib import Path
 
 from quadteam import distributed, physics
-from quadteam.config import load_scenario, parse_bool, scenario_names
+from quadteam.config import load_scenario
 from quadteam.env import shared_env
 
 # Imported with the rest, not when training ends: a run of an hour must not
 # read code edited while it trained (a mixed old and new module failed one).
 from quadteam.evaluate import end_of_run, report
-from quadteam.networks import LAYOUTS, NetworkConfig
+from quadteam.networks import NetworkConfig
 from quadteam.ppo import runner
 from quadteam.ppo.checkpoint import CheckpointError
 from quadteam.ppo.train import RESUMABLE, TrainConfig
 from train import restore_interrupts
+from train.flags import train_parser as build_parser
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 
@@ -61,114 +61,6 @@ def _parse_value(text: str):
     return text
 
 
-def _bool_flag(text: str) -> bool:
-    try:
-        return parse_bool(text)
-    except ValueError as e:  # argparse prefixes the flag's name
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
-def _flag_type(field: dataclasses.Field):
-    if field.type in ("bool", bool):
-        return _bool_flag
-    return {"int": int, "float": float, "str": str}.get(str(field.type), str)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m train.train", description=__doc__.splitlines()[0])
-    p.add_argument(
-        "--config", default=None, help="train/configs/<name>.toml or a path (default: cpu)"
-    )
-    p.add_argument("--scenario", default=None,
-                   help=f"envs/scenarios/<name>.toml: {', '.join(scenario_names())} (default: the "
-                   "config file's, else straight)")  # fmt: skip
-    p.add_argument("--run-dir", type=Path, default=None, help="default runs/<scenario>-<time>")
-    p.add_argument("--resume", type=Path, default=None, help="continue this run directory")
-    p.add_argument(
-        "--init-from", type=Path, default=None, metavar="RUN_DIR|POLICY.npz",
-        help="fine-tune: start from another run's whole actor-critic: policy and observation "
-        "statistics from its policy.npz, the critic and Adam's moments from the checkpoint of "
-        "the same iteration where it is kept (else they start fresh, and it says so); the "
-        "environments start fresh.  With --init-std the loaded policy's std is reset to that "
-        "value",
-    )  # fmt: skip
-    p.add_argument("--env", action="append", default=[], metavar="NAME=VALUE",
-                   help="override a scenario field, dotted for a table (payload_mass=10, "
-                   "terrain.variants=100, weights.yaw_align=0.1); repeatable")  # fmt: skip
-    p.add_argument(
-        "--backend", choices=physics.BACKENDS, default=None,
-        help="physics: mjx, mjx-warp (MJX through Warp, flat scenarios), mujoco (MuJoCo C on "
-        "every core) or auto (mujoco on a CPU, mjx on an accelerator; the default)",
-    )  # fmt: skip
-    p.add_argument("--hidden", default=None, help="network widths, e.g. 128,256,256")
-    p.add_argument(
-        "--init-std", type=float, default=None,
-        help="initial standard deviation of the Gaussian policy (NetworkConfig.init_std); "
-        "with --init-from, the loaded policy's std is reset to it (so is a config file's "
-        "[network] init_std)",
-    )  # fmt: skip
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument(
-        "--final-eval", type=int, default=None, metavar="EPISODES",
-        help="when training ends or is stopped, evaluate the mean policy on MuJoCo C over "
-        "this many drawn starts at the low end, middle and high end of the command range "
-        "(summaries in RUN/eval/); 0: none (default: the config file's final_eval_episodes, "
-        "else 0; on --resume, what the run was started with)",
-    )  # fmt: skip
-    p.add_argument(
-        "--time-limit", type=float, default=None, metavar="SECONDS",
-        help="stop (checkpointed) after the iteration that passes this much training time",
-    )  # fmt: skip
-    p.add_argument(
-        "--payload-mass", type=float, default=None, metavar="KG",
-        help="the payload's mass (the same as --env payload_mass=KG)",
-    )  # fmt: skip
-    _add_train_fields(p)
-    _add_distributed(p)
-    return p
-
-
-def _add_train_fields(p: argparse.ArgumentParser) -> None:
-    """A flag for each ``TrainConfig`` field."""
-    # One spelling for every CLI's flags: words joined by hyphens
-    # (--num-envs, as evaluate's --payload-mass); the field's own name
-    # (--num_envs) is read too.
-    for f in dataclasses.fields(TrainConfig):
-        if f.name == "network":
-            continue
-        names = dict.fromkeys([f"--{f.name.replace('_', '-')}", f"--{f.name}"])
-        extra = {"layout": f": one of {', '.join(LAYOUTS)}"}.get(f.name, "")
-        p.add_argument(*names, dest=f.name, type=_flag_type(f), default=None,
-                       help=f"(TrainConfig.{f.name}){extra}")  # fmt: skip
-    p.add_argument(
-        "--policy", dest="layout", action=_Renamed, default=None, help="old name of --layout"
-    )
-
-
-def _add_distributed(p: argparse.ArgumentParser) -> None:
-    """The flags of a run of several processes."""
-    d = p.add_argument_group(
-        "several processes (one per host)",
-        "start the same command on every host; process 0 writes the run.  Without these flags "
-        "a run is distributed where JAX_COORDINATOR_ADDRESS is set or under srun with several "
-        "tasks (SLURM's variables give the rest)",
-    )  # fmt: skip
-    d.add_argument("--distributed", action="store_true",
-                   help="join a run of several processes (jax.distributed)")  # fmt: skip
-    d.add_argument(
-        "--coordinator",
-        default=None,
-        metavar="HOST:PORT",
-        help="process 0's address (default: JAX_COORDINATOR_ADDRESS or the cluster's)",
-    )
-    d.add_argument("--num-processes", type=int, default=None, metavar="N")
-    d.add_argument("--process-id", type=int, default=None, metavar="I", help="0 to N-1")
-    d.add_argument(
-        "--heartbeat-timeout", type=int, default=None, metavar="SECONDS",
-        help="how long the others wait on a silent process before they stop (JAX's default: 100)",
-    )  # fmt: skip
-
-
 def _join(args) -> None:
     """Joins a distributed run where one is asked for (before JAX computes)."""
     given = (args.coordinator, args.num_processes, args.process_id, args.heartbeat_timeout)
@@ -185,14 +77,6 @@ def _say(*args, **kwargs) -> None:
     """print, on the process that writes the run (all but one are quiet)."""
     if distributed.is_primary():
         print(*args, **kwargs)
-
-
-class _Renamed(argparse.Action):
-    """An old flag name that still works and says the new one."""
-
-    def __call__(self, parser, namespace, values, option_string=None):
-        print(f"note: {option_string} is now --{self.dest}", file=sys.stderr, flush=True)
-        setattr(namespace, self.dest, values)
 
 
 # What a config file may hold: these top-level keys and three tables.

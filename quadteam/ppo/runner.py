@@ -206,7 +206,7 @@ class WarmStart:
         var = observations.scan_variance(
             env.terrain_heights[-1], env.terrain_origin, env.config.scene.terrain_resolution,
             env.config.scan.points(),
-        )
+        )  # fmt: skip
         return dataclasses.replace(self, arrays=_widen_arrays(self.arrays, paper, k, var),
                                    critic=critic, widened=k)  # fmt: skip
 

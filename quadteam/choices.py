@@ -1,13 +1,12 @@
 """The names configs and flags choose among, importable without JAX or MuJoCo.
 
 Every CLI builds its parser from these and from the config dataclasses of
-:mod:`quadteam.train_config` (``train/flags.py``), so that ``--help`` and a
-mistyped flag answer at once, before the seconds JAX and MuJoCo take to
-load.  The modules that own each name import it from here:
-:mod:`quadteam.physics` (``BACKENDS``), :mod:`quadteam.networks`
-(``LAYOUTS``, checked against its registry on import), :mod:`quadteam.config`
-(the scenario files, ``parse_bool``) and :mod:`quadteam.evaluate`
-(``EVAL_JOINT_NOISE``).
+:mod:`quadteam.train_config` (``train/flags.py``), so that ``--help`` answers
+at once, before the seconds JAX and MuJoCo take to load.  The modules that
+own each name import it from here: :mod:`quadteam.physics` (``BACKENDS``),
+:mod:`quadteam.networks` (``LAYOUTS``, checked against its registry on
+import), :mod:`quadteam.config` (the scenario files, ``parse_bool``) and
+:mod:`quadteam.evaluate` (``EVAL_JOINT_NOISE``).
 """
 
 from __future__ import annotations

@@ -45,7 +45,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from quadteam.choices import BACKENDS  # noqa: F401 (the names, without JAX, for --help)
+from quadteam.choices import BACKENDS  # the names, without JAX, for --help
 from quadteam.mjx_import import mjx
 
 # Warp's capacities (MuJoCo Warp sizes its buffers up front): contacts for a

@@ -42,7 +42,7 @@ def test_every_long_command_takes_no_progress():
         assert "--no-progress" in parser._option_string_actions, parser.prog
 
 
-def test_help_answers_before_jax_or_mujoco_loads():
+def test_help_answers_before_jax_or_mujoco_loads(monkeypatch):
     """`python -m train.X --help` prints the same help from train/flags.py and
     exits 0 without importing JAX, MuJoCo or flax (they take seconds)."""
     import json
@@ -60,10 +60,11 @@ def test_help_answers_before_jax_or_mujoco_loads():
         "except SystemExit as e:\n"
         "    code = e.code\n"
         "heavy = sorted(m for m in sys.modules if m.split('.')[0] in "
-        "('jax', 'jaxlib', 'mujoco', 'flax', 'optax', 'orbax', 'brax'))\n"
+        "('jax', 'jaxlib', 'mujoco', 'mujoco_warp', 'warp', 'flax', 'optax', 'orbax', 'brax'))\n"
         "print(json.dumps([code, heavy]))\n"
     )
-    env = {**os.environ, "PYTHONPATH": str(root)}
+    monkeypatch.setenv("COLUMNS", "80")  # argparse wraps at the terminal's width
+    env = {**os.environ, "PYTHONPATH": str(root), "COLUMNS": "80"}
     from train import compare
 
     clis = {"train.train": train_cli, "train.evaluate": evaluate, "train.sweep": sweep,
@@ -83,9 +84,3 @@ def test_help_is_asked_for_only_before_a_double_dash():
     assert asks_for_help(["run", "-h"]) and asks_for_help(["--hel"]) and asks_for_help(["--help"])
     assert not asks_for_help(["run", "--", "-h"])
     assert not asks_for_help(["--hidden", "64"])
-
-
-def test_the_layouts_the_flags_offer_are_the_networks():
-    from quadteam import choices, networks
-
-    assert choices.LAYOUTS == tuple(networks.LAYOUT_REGISTRY)

@@ -55,6 +55,6 @@ def test_readme_commands_parse():
         assert words[:2] == ["python", "-m"], f"README command not run through python -m: {line}"
         module = words[2]
         assert module in parsers, line
-        parsers[module]().parse_args(train_cli._attach_negative_numbers(words[3:]))
+        parsers[module]().parse_args(words[3:])
         seen.add(module)
     assert seen == set(parsers), seen  # README shows each command

@@ -1,9 +1,9 @@
 """Every CLI's flags, built without JAX or MuJoCo.
 
 ``train.train``, ``train.evaluate``, ``train.sweep`` and ``train.compare``
-take their parsers from here, and each answers ``--help`` (and a flag it
-cannot parse) from here before it imports the rest (:func:`train.starting`),
-so that neither waits the seconds JAX and MuJoCo take to load.  What the
+take their parsers from here, and each answers ``--help`` from here before
+it imports the rest (:func:`train.exit_quietly_while_starting`), so that
+help does not wait the seconds JAX and MuJoCo take to load.  What the
 parsers offer comes from :mod:`quadteam.choices` and the config dataclasses
 of :mod:`quadteam.train_config`, which import neither.
 """
@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import ast
 import dataclasses
+import re
 import sys
 from pathlib import Path
 
@@ -39,8 +40,35 @@ def _flag_type(field: dataclasses.Field):
     return {"int": int, "float": float, "str": str}.get(str(field.type), str)
 
 
+_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
+def attach_negative_numbers(argv: list[str]) -> list[str]:
+    """``--learning_rate -1e-3`` -> ``--learning_rate=-1e-3``.
+
+    argparse reads ``-1e-3`` as an option (its negative-number pattern has no
+    exponent) and reports a missing value; attached, the value reaches the
+    config check, which says what is wrong with it.
+    """
+    out: list[str] = []
+    for tok in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and _NUMBER.match(tok):
+            out[-1] = f"{out[-1]}={tok}"
+        else:
+            out.append(tok)
+    return out
+
+
+class _TrainParser(argparse.ArgumentParser):
+    """train.train's parser: a negative number after a flag is attached to it first."""
+
+    def parse_known_args(self, args=None, namespace=None):
+        args = sys.argv[1:] if args is None else list(args)
+        return super().parse_known_args(attach_negative_numbers(args), namespace)
+
+
 def train_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m train.train", description=_description("train"))
+    p = _TrainParser(prog="python -m train.train", description=_description("train"))
     p.add_argument(
         "--config", default=None, help="train/configs/<name>.toml or a path (default: cpu)"
     )

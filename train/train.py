@@ -22,7 +22,6 @@ if __name__ == "__main__":  # Ctrl-C while JAX loads: one line; --help before it
 
 import dataclasses
 import os
-import re
 import signal
 import sys
 import time
@@ -125,25 +124,6 @@ def _hidden(text: str) -> tuple[int, ...]:
         return tuple(int(h) for h in text.split(","))
     except ValueError:
         raise ValueError(f"--hidden {text!r}: expected layer widths such as 128,256,256") from None
-
-
-_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
-
-
-def _attach_negative_numbers(argv: list[str]) -> list[str]:
-    """``--learning_rate -1e-3`` -> ``--learning_rate=-1e-3``.
-
-    argparse reads ``-1e-3`` as an option (its negative-number pattern has no
-    exponent) and reports a missing value; attached, the value reaches the
-    config check, which says what is wrong with it.
-    """
-    out: list[str] = []
-    for tok in argv:
-        if out and out[-1].startswith("--") and "=" not in out[-1] and _NUMBER.match(tok):
-            out[-1] = f"{out[-1]}={tok}"
-        else:
-            out.append(tok)
-    return out
 
 
 def _resume_overrides(args, train_cfg: TrainConfig) -> dict:
@@ -324,7 +304,7 @@ def _leave_distributed() -> None:
 def main(argv: list[str] | None = None) -> dict:
     argv = sys.argv[1:] if argv is None else list(argv)
     restore_interrupts()  # past the imports, Ctrl-C is KeyboardInterrupt again
-    args = build_parser().parse_args(_attach_negative_numbers(argv))
+    args = build_parser().parse_args(argv)
     _join(args)
     if args.resume is not None:
         return _resume(args)

@@ -39,6 +39,7 @@ BACKS = {
         "row 5b: make train CONFIG=terrain (std reset to 0.3); unseen terrain; "
         "ext-2300/: 760 more iterations at zScale 0.5 (lab log 27)"
     ),
+    "terrain-scan-S0": "row 5b: the terrain recipe with a height scan (summaries; policy not kept)",
     "joystick-S0": "row 6: one policy for a joystick of speeds and turns (beyond the paper)",
     "gpu-straight-H200": "row 0b: make train CONFIG=gpu at 200 iterations on one H200 (no policy)",
     "gpu-straight-H200-mb32": "row 0b: the same with 32 minibatches, 140 iterations (no policy)",

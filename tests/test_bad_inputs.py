@@ -79,6 +79,8 @@ OUT_OF_RANGE = {
     "terrain.curriculum": "random",
     "terrain.promote_fraction": 0.0,
     "terrain.demote_fraction": 0.9,
+    "scan.x": (0.3, 0.0),  # not increasing
+    "scan.y": (-3.0, 0.0),  # beyond the scan's reach (2 m)
     "termination.min_trunk_height": 0.0,
     "termination.max_trunk_tilt": 4.0,
     "termination.max_payload_drop": -0.1,

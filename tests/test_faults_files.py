@@ -236,8 +236,8 @@ def test_ctrl_c_while_starting_is_one_line(tmp_path):
     assert done.returncode == 130, done
     assert done.stderr.strip() == "interrupted while starting: nothing was written"
     source = (Path(__file__).parent.parent / "train" / "train.py").read_text()
-    head = source.split("import argparse")[0]
-    assert "exit_quietly_while_starting()" in head  # before the heavy imports
+    head = source.split("from quadteam")[0]
+    assert 'exit_quietly_while_starting("train")' in head  # before the heavy imports
 
 
 def sys_executable() -> str:

@@ -8,9 +8,17 @@
 #                                200, about 300 s on one H200) to fit one call,
 #                                at most TRAIN_S seconds of training (default
 #                                400), checkpointed at the end,
-#                                then its end-of-run evaluation on MuJoCo C;
+#                                then its end-of-run evaluation on MuJoCo C
+#                                over FINAL_EVAL starts (default 64; 0 to
+#                                evaluate the returned policy elsewhere);
 #                                OUT gets config.json, policy.npz,
 #                                metrics.jsonl.gz, eval.tar and train.log
+#   bench/gpu_job.sh resume OUT  the same run continued from its last checkpoint
+#                                for at most TRAIN_S more seconds of training:
+#                                a second call on the same machine, kept warm
+#                                (runs/ stays there between calls), since the
+#                                recipe's 850 iterations do not fit one call;
+#                                OUT gets the same files
 #   bench/gpu_job.sh bench OUT   the benchmark rows at batch 4096 (env,
 #                                physics limit, the three training layouts,
 #                                brax's PPO, MuJoCo C on the host's cores),
@@ -31,27 +39,53 @@ export PYTHONUNBUFFERED=1
 py=${PYTHON:-python3}
 train_s=${TRAIN_S:-400}
 train_iters=${TRAIN_ITERS:-200}
+final_eval=${FINAL_EVAL:-64}
+# More flags for train.train's first call (a smoke test on a CPU, say:
+# TRAIN_ARGS="--num-envs 8 --unroll-length 5 --backend mujoco").
+read -r -a train_args <<<"${TRAIN_ARGS:-}"
+run=runs/gpu-straight
 status=0
 
 log() { echo "[gpu_job $(date +%H:%M:%S)] $*" | tee -a "$out/job.log"; }
 
+# What a call returns of the run: a lease returns at most 8 files, so the
+# evaluation summaries travel as one tar.
+collect_run() {
+  for f in config.json policy.npz; do
+    [ -f "$run/$f" ] && cp "$run/$f" "$out/$f"
+  done
+  [ -f "$run/metrics.jsonl" ] && gzip -c "$run/metrics.jsonl" >"$out/metrics.jsonl.gz"
+  [ -d "$run/eval" ] && tar -cf "$out/eval.tar" -C "$run" eval
+  return 0
+}
+
 run_train() {
-  local run=runs/gpu-straight
   rm -rf "$run"
   log "train: ${train_iters} iterations, at most ${train_s} s of training, into $run"
   local t0=$SECONDS
   # Compilation is excluded from the time limit; allow it and the end-of-run
   # evaluation 240 s on top.
   timeout $((train_s + 240)) "$py" -m train.train --config gpu --run-dir "$run" \
-    --num-iterations "$train_iters" --time-limit "$train_s" --no-progress >"$out/train.log" 2>&1
+    --num-iterations "$train_iters" --time-limit "$train_s" --final-eval "$final_eval" \
+    --no-progress "${train_args[@]}" >"$out/train.log" 2>&1
   local rc=$?
   log "train: exit $rc after $((SECONDS - t0)) s"
-  for f in config.json policy.npz; do
-    [ -f "$run/$f" ] && cp "$run/$f" "$out/$f"
-  done
-  [ -f "$run/metrics.jsonl" ] && gzip -c "$run/metrics.jsonl" >"$out/metrics.jsonl.gz"
-  # One file for the evaluation summaries: a lease returns at most 8 files.
-  [ -d "$run/eval" ] && tar -cf "$out/eval.tar" -C "$run" eval
+  collect_run
+  return $rc
+}
+
+run_resume() {
+  if [ ! -d "$run/checkpoints" ]; then
+    log "resume: no $run/checkpoints on this machine (a fresh one: the last call's machine went back); run 'train' instead"
+    return 1
+  fi
+  log "resume: $run for at most ${train_s} s more of training"
+  local t0=$SECONDS
+  timeout $((train_s + 240)) "$py" -m train.train --resume "$run" --time-limit "$train_s" \
+    --final-eval "$final_eval" --no-progress >"$out/train.log" 2>&1
+  local rc=$?
+  log "resume: exit $rc after $((SECONDS - t0)) s"
+  collect_run
   return $rc
 }
 
@@ -82,8 +116,9 @@ run_bench() {
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv >"$out/job.log" 2>&1 || true
 case "$part" in
   train) run_train || status=1 ;;
+  resume) run_resume || status=1 ;;
   bench) run_bench || status=1 ;;
   all) run_train || status=1; run_bench || status=1 ;;
-  *) echo "usage: bench/gpu_job.sh train|bench|all [OUT]" >&2; exit 2 ;;
+  *) echo "usage: bench/gpu_job.sh train|resume|bench|all [OUT]" >&2; exit 2 ;;
 esac
 exit $status

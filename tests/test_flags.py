@@ -78,9 +78,63 @@ def test_help_answers_before_jax_or_mujoco_loads(monkeypatch):
         assert "\n".join(text) == parser().format_help().strip(), cli
 
 
-def test_help_is_asked_for_only_before_a_double_dash():
-    from train import asks_for_help
+def test_a_mistyped_flag_is_refused_before_jax_or_mujoco_loads():
+    """An unknown flag, or a value of the wrong type, gets argparse's line and
+    exit 2 from train/flags.py's parser, before the seconds-long imports; a
+    good command line passes through (it is parsed again once started)."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
 
-    assert asks_for_help(["run", "-h"]) and asks_for_help(["--hel"]) and asks_for_help(["--help"])
-    assert not asks_for_help(["run", "--", "-h"])
-    assert not asks_for_help(["--hidden", "64"])
+    root = Path(__file__).resolve().parent.parent
+    code = (
+        "import json, runpy, sys\n"
+        "from unittest import mock\n"
+        "cli, argv = sys.argv[1], json.loads(sys.argv[2])\n"
+        "sys.argv = [cli, *argv]\n"
+        "import train\n"
+        "try:\n"
+        "    train.exit_quietly_while_starting(cli.split('.')[1])\n"
+        "    code = 'passed'\n"
+        "except SystemExit as e:\n"
+        "    code = e.code\n"
+        "heavy = sorted(m for m in sys.modules if m.split('.')[0] in "
+        "('jax', 'jaxlib', 'mujoco', 'flax', 'optax', 'orbax', 'brax'))\n"
+        "print(json.dumps([code, heavy]))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    cases = [
+        ("train.train", ["--num-iteratons", "5"], 2, "unrecognized arguments: --num-iteratons"),
+        ("train.train", ["--time-limit", "ten"], 2, "--time-limit: invalid float value: 'ten'"),
+        ("train.evaluate", ["runs/x", "--episods", "4"], 2, "unrecognized arguments"),
+        ("train.sweep", ["runs/x", "--speeds", "fast"], 2, "invalid float value: 'fast'"),
+        ("train.compare", ["runs/x"], 2, "the following arguments are required: --out"),
+        ("train.train", ["--num-iterations", "5", "--learning-rate", "-1e-3"], "passed", ""),
+        ("train.evaluate", ["runs/x", "--episodes", "4"], "passed", ""),
+    ]
+    for cli, argv, want, line in cases:
+        r = subprocess.run([sys.executable, "-c", code, cli, json.dumps(argv)],
+                           capture_output=True, text=True, env=env, cwd=root)  # fmt: skip
+        got, heavy = json.loads(r.stdout.strip().splitlines()[-1])
+        assert (got, heavy) == (want, []), (cli, argv, r.stderr[-2000:])
+        assert line in r.stderr, (cli, argv, r.stderr)
+        assert "Traceback" not in r.stderr, (cli, argv, r.stderr)
+
+
+def test_a_renamed_flag_says_its_new_name_once():
+    import contextlib
+    import io
+
+    from train.flags import PARSERS, _Renamed
+
+    renamed = [a for a in PARSERS["train"]()._actions if isinstance(a, _Renamed)]
+    assert [a.option_strings for a in renamed] == [["--policy"]]
+    old = "--policy"
+    _Renamed.said.discard(old)
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        for _ in range(2):  # as the command does: the light parse, then its own
+            PARSERS["train"]().parse_args([old, "decentralized"])
+    assert err.getvalue().count(f"note: {old} is now") == 1, err.getvalue()

@@ -15,24 +15,16 @@ def exit_quietly_while_starting(cli: str | None = None) -> None:
     line and code 130 instead of a ``KeyboardInterrupt`` traceback; call first
     thing in a ``__main__`` module, then :func:`restore_interrupts` once started.
 
-    Where ``cli`` names one of ``train/flags.py``'s parsers and the command line
-    asks for help, the help is printed from that parser, which needs neither
-    JAX nor MuJoCo, and the process exits before they load."""
+    Where ``cli`` names one of ``train/flags.py``'s parsers, the command line is
+    parsed by that parser first, which needs neither JAX nor MuJoCo: help, an
+    unknown or mistyped flag and a value of the wrong type are answered (exit 0
+    or 2, argparse's usual line) before they load.  The command parses it again
+    with the same parser once started."""
     signal.signal(signal.SIGINT, _starting)
-    if cli is not None and asks_for_help(sys.argv[1:]):
+    if cli is not None:
         from train.flags import PARSERS
 
-        PARSERS[cli]().parse_args(sys.argv[1:])  # prints the help (or the flag's error), exits
-
-
-def asks_for_help(argv: list[str]) -> bool:
-    """``-h``, ``--help`` or a prefix of it (``--hel``) before any ``--``."""
-    for tok in argv:
-        if tok == "--":
-            return False
-        if tok == "-h" or (len(tok) > 3 and "--help".startswith(tok)):
-            return True
-    return False
+        PARSERS[cli]().parse_args(sys.argv[1:])  # help or a flag's error exits here
 
 
 def restore_interrupts() -> None:

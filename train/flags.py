@@ -165,8 +165,12 @@ def _add_distributed(p: argparse.ArgumentParser) -> None:
 class _Renamed(argparse.Action):
     """An old flag name that still works and says the new one."""
 
+    said: set[str] = set()  # once a process, though the command line is parsed twice
+
     def __call__(self, parser, namespace, values, option_string=None):
-        print(f"note: {option_string} is now --{self.dest}", file=sys.stderr, flush=True)
+        if option_string not in self.said:
+            self.said.add(option_string)
+            print(f"note: {option_string} is now --{self.dest}", file=sys.stderr, flush=True)
         setattr(namespace, self.dest, values)
 
 

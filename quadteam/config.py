@@ -31,7 +31,7 @@ from quadteam.checks import (
 
 # The scenario files, and names the CLIs offer, where --help reads them without JAX.
 from quadteam.choices import BACKENDS, SCENARIO_DIR, parse_bool, scenario_names  # noqa: F401
-from quadteam.observations import OBSERVATIONS, ScanConfig
+from quadteam.observations import FRAMES, OBSERVATIONS, ScanConfig
 from quadteam.randomize import RandomizeConfig
 from quadteam.rewards import AGGREGATIONS, Sharpness, Weights
 from quadteam.scene import STANDING_HEIGHT, SceneConfig
@@ -246,12 +246,18 @@ class ScenarioConfig:
     for four robots on the default grid); see :mod:`quadteam.observations`."""
     scan: ScanConfig = ScanConfig()
     """The grid of the terrain height scan (``observation = "scan"`` only)."""
+    observation_frame: str = "world"
+    """Where the observation's world-frame fields are read: ``world`` (the
+    paper's) or ``command``, the frame of the commanded heading, which turns
+    with the yaw-rate command (beyond the paper; the same numbers while that
+    command is 0); see :data:`quadteam.observations.FRAMES`."""
 
     def __post_init__(self):
         validate(
             self,
             {
                 "observation": one_of(OBSERVATIONS),
+                "observation_frame": one_of(FRAMES),
                 "episode_length": at_least(1),
                 "reset_joint_noise": between(0.0, 0.5),
                 "action_delay": between(0, MAX_ACTION_DELAY),

@@ -195,10 +195,19 @@ def _observation_blocks(scenario) -> tuple[list[dict], str]:
     return blocks, what
 
 
+def _frame_note(scenario) -> str:
+    """What "world" means in the observation's blocks (team.json)."""
+    if scenario.observation_frame == "command":
+        return ("command: every world-frame field (yaws; the payload's position, velocity and "
+                "angular velocity) is read in the frame of the commanded heading, the "
+                "integral of the commanded yaw rate since the episode began")  # fmt: skip
+    return "world: world-frame fields are read in the world frame (the paper's)"
+
+
 def _team_description(scenario, layout: str, files: list[str], source: dict) -> dict[str, Any]:
     blocks, what = _observation_blocks(scenario)
     observation = {"mode": scenario.observation, "size": sum(b["size"] for b in blocks),
-                   "row": what, "blocks": blocks}  # fmt: skip
+                   "row": what, "blocks": blocks, "frame": _frame_note(scenario)}  # fmt: skip
     if scenario.observation == "scan":  # each scan number's (x ahead, y left) of the trunk, m
         observation["scan_points"] = [[x, y] for x in scenario.scan.x for y in scenario.scan.y]
     return {
@@ -280,6 +289,7 @@ def world_description(scenario) -> dict[str, Any]:
         "episode_length": scenario.episode_length,
         "action_scale": scenario.action_scale,
         "observation": scenario.observation,
+        "observation_frame": scenario.observation_frame,
         **({"scan": dataclasses.asdict(scenario.scan)} if scenario.observation == "scan" else {}),
         "reset_joint_noise": scenario.reset_joint_noise,
         "action_delay": scenario.action_delay,  # control steps before an action acts

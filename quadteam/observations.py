@@ -179,7 +179,9 @@ def assemble(agent_blocks: Array, payload: Array) -> Array:
     return jp.concatenate([team, jp.broadcast_to(payload, (num_agents, payload.shape[0]))], -1)
 
 
-def blocks(kin, command: Array, tgt: dict, standing: Array) -> tuple[Array, Array]:
+def blocks(
+    kin, command: Array, tgt: dict, standing: Array, frame_yaw: Array | None = None
+) -> tuple[Array, Array]:
     """Section II-B's observation of one step, before it is assembled per row.
 
     Args:
@@ -187,6 +189,8 @@ def blocks(kin, command: Array, tgt: dict, standing: Array) -> tuple[Array, Arra
       command: ``[3]`` (forward, lateral, yaw rate).
       tgt: the step's :func:`quadteam.targets.team_targets`.
       standing: ``[12]`` the standing pose the joint angles are read against.
+      frame_yaw: ``[]`` or None (the paper's world frame): the yaw of the frame
+        the world-frame fields are read in (:data:`FRAMES`' ``command``).
 
     Returns:
       ``([A, 46], [12])``: every agent's block and the payload's;
@@ -216,7 +220,45 @@ def blocks(kin, command: Array, tgt: dict, standing: Array) -> tuple[Array, Arra
     payload = payload_block(
         p=kin.payload_pos, theta=kin.payload_euler, v=kin.payload_vel, omega=kin.payload_angvel
     )
-    return agent, payload
+    if frame_yaw is None:
+        return agent, payload
+    return in_frame(agent, payload, frame_yaw)
+
+
+FRAMES = ("world", "command")
+"""``ScenarioConfig.observation_frame``: where the observation's world-frame
+fields (every robot's and the payload's yaw; the payload's position,
+velocity and angular velocity) are read.  ``world`` is the paper's;
+``command`` is the frame of the commanded heading (the integral of the
+commanded yaw rate since the episode began, ``info["heading"]``), which
+turns with the command, so that a team tracking a turn reads the same
+numbers at every moment of it as a team walking straight does (beyond the
+paper).  The two are the same numbers while the yaw-rate command is 0."""
+
+
+def in_frame(agent: Array, payload: Array, frame_yaw: Array) -> tuple[Array, Array]:
+    """The blocks of :func:`blocks` with their world-frame fields read in the
+    frame of yaw ``frame_yaw`` (``[]``): the yaws less it (wrapped), the
+    payload's x-y position, velocity and angular velocity turned by minus it.
+    Roll and pitch (ZYX Euler) and the z components do not change."""
+    jp = namespace(agent, payload, frame_yaw)
+
+    def less(angle):  # wrapped only where it leaves [-pi, pi): exact at a heading of 0
+        d = angle - frame_yaw
+        return jp.where((d >= -jp.pi) & (d < jp.pi), d, targets.wrap_angle(d))
+
+    yaw = AGENT_SLICES["theta"].start + 2
+    agent = jp.concatenate([agent[:, :yaw], less(agent[:, yaw : yaw + 1]), agent[:, yaw + 1 :]], -1)
+    back = targets.rot_z(-frame_yaw)
+    parts = []
+    for name, _ in PAYLOAD_LAYOUT:
+        x = payload[PAYLOAD_SLICES[name]]
+        if name == "theta":
+            x = jp.concatenate([x[:2], less(x[2:])])
+        else:  # p, v, omega: x-y turned, z as it is
+            x = jp.concatenate([back @ x[:2], x[2:]])
+        parts.append(x)
+    return agent, jp.concatenate(parts)
 
 
 # --- The local observation: one robot's own view, the same size for any team --

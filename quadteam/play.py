@@ -187,6 +187,9 @@ class World:
             self.action_delay = int(w.get("action_delay", 0))  # exports before it had none
             self.observation = str(w.get("observation", "paper"))
             observations.observation_size(2, self.observation)  # a ValueError if unknown
+            self.observation_frame = str(w.get("observation_frame", "world"))  # as above
+            if self.observation_frame not in observations.FRAMES:
+                raise ValueError(f"observation_frame {self.observation_frame!r}")
             scan = w["scan"] if self.observation == "scan" else {}
             self.scan = observations.ScanConfig(**{k: tuple(v) for k, v in scan.items()})
             rough = w["terrain"]
@@ -239,11 +242,14 @@ class World:
         mujoco.mj_forward(self.model, d)
         return d, variant
 
-    def observe(self, d, variant: int, command: np.ndarray, fresh: bool = False):
-        """``(obs [A, O], readings, targets)`` of ``d``, as the environment computes them."""
+    def observe(self, d, variant: int, command: np.ndarray, fresh: bool = False,
+                heading: float = 0.0):  # fmt: skip
+        """``(obs [A, O], readings, targets)`` of ``d``, as the environment computes
+        them; ``heading`` is the commanded heading by now (``info["heading"]``)."""
         kin = readings.read(self.index, d, self.heights[variant], self.height_at, fresh)
         tgt = targets.team_targets(kin, command, self.vertices, self.radii, self.targets_cfg)
-        blocks, payload = observations.blocks(kin, command, tgt, self.standing)
+        frame = np.asarray(heading) if self.observation_frame == "command" else None
+        blocks, payload = observations.blocks(kin, command, tgt, self.standing, frame)
         if self.observation == "local":
             return observations.local_rows(blocks, kin, tgt), kin
         rows = observations.assemble(blocks, payload)
@@ -364,10 +370,12 @@ def _episodes(team: Team, world: World, command: np.ndarray, rng: np.random.Gene
         if queue:
             queue.append(action)
             action = queue.pop(0)
+        heading = (t + 1) * command[2] * world.dt  # the environment's, after this step
         for e in np.flatnonzero(alive):
             played += 1
             alive[e], obs[e] = _step_one(world, starts[e], action[e], command, obs[e], events,
-                                         {k: v[t, e:e + 1] for k, v in log.items()})  # fmt: skip
+                                         {k: v[t, e:e + 1] for k, v in log.items()},
+                                         heading)  # fmt: skip
         log["alive"][t] = alive
         if progress and ((t + 1) % 100 == 0 or t + 1 == steps):
             going = f"{int(alive.sum())}/{episodes} episodes going"
@@ -383,14 +391,14 @@ def _episodes(team: Team, world: World, command: np.ndarray, rng: np.random.Gene
 
 
 def _step_one(world: World, start, target: np.ndarray, command: np.ndarray, obs: np.ndarray,
-              events: dict, row: dict) -> tuple[bool, np.ndarray]:  # fmt: skip
+              events: dict, row: dict, heading: float) -> tuple[bool, np.ndarray]:  # fmt: skip
     """One episode's control step: whether it goes on, and its next observation;
     counts its ending events and writes its readings into ``row`` (views of the log)."""
     d, variant = start
     if not world.step(d, variant, target):
         events["nan"] += 1
         return False, obs
-    obs, kin = world.observe(d, variant, command)
+    obs, kin = world.observe(d, variant, command, heading=heading)
     ended = world.events(kin)
     for k, v in ended.items():
         events[k] += int(v)

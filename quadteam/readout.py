@@ -63,7 +63,8 @@ class Readout:
         """Every robot's observation row (the paper's, the local one, or the
         paper's with its scan), with the scenario's sensor noise when it has any."""
         tgt = self.targets(kin, info) if tgt is None else tgt
-        blocks, payload = observations.blocks(kin, info["command"], tgt, self.standing)
+        frame = info["heading"] if self.config.observation_frame == "command" else None
+        blocks, payload = observations.blocks(kin, info["command"], tgt, self.standing, frame)
         noisy = self.config.obs_noise.on
         if noisy:
             key_a, key_p = jax.random.split(jax.random.fold_in(info["rng"], info["step"]))

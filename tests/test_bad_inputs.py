@@ -24,6 +24,7 @@ OUT_OF_RANGE = {
     "backend": "gpu",
     "reward_aggregation": "sum",
     "observation": "global",
+    "observation_frame": "payload",
     "reset_joint_noise": 0.6,
     "action_delay": 4,
     "scene.num_agents": 0,

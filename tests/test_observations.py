@@ -47,3 +47,107 @@ def test_a_field_of_the_wrong_width_is_refused():
     fields["p_R"] = jp.zeros((4, 3))
     with pytest.raises(ValueError, match="p_R"):
         obs.agent_block(**fields)
+
+
+# --- The command frame (observation_frame = "command") ----------------------
+
+
+def _world_fields(rng):
+    """A random agent block [4, 46] and payload block [12]."""
+    return rng.normal(size=(4, obs.AGENT_SIZE)), rng.normal(size=obs.PAYLOAD_SIZE)
+
+
+@pytest.mark.parametrize("lib", [np, jp])
+def test_the_command_frame_turns_the_world_fields_and_nothing_else(lib):
+    agent, payload = _world_fields(np.random.default_rng(0))
+    agent, payload = lib.asarray(agent), lib.asarray(payload)
+    a0, p0 = obs.in_frame(agent, payload, lib.asarray(0.0))
+    np.testing.assert_array_equal(a0, agent)  # a heading of 0: the same numbers
+    np.testing.assert_array_equal(p0, payload)
+    phi = 0.7
+    a, p = obs.in_frame(agent, payload, lib.asarray(phi))
+    yaw = obs.AGENT_SLICES["theta"].start + 2
+    want_yaw = (np.asarray(agent)[:, yaw] - phi + np.pi) % (2 * np.pi) - np.pi
+    np.testing.assert_allclose(np.asarray(a)[:, yaw], want_yaw, atol=1e-6)
+    others = np.delete(np.arange(obs.AGENT_SIZE), yaw)
+    np.testing.assert_array_equal(np.asarray(a)[:, others], np.asarray(agent)[:, others])
+    back = np.array([[np.cos(phi), np.sin(phi)], [-np.sin(phi), np.cos(phi)]])
+    for name in ("p", "v", "omega"):
+        s = obs.PAYLOAD_SLICES[name]
+        x, x0 = np.asarray(p)[s], np.asarray(payload)[s]
+        np.testing.assert_allclose(x[:2], back @ x0[:2], atol=1e-6)
+        assert x[2] == x0[2]
+    s = obs.PAYLOAD_SLICES["theta"]
+    np.testing.assert_array_equal(np.asarray(p)[s][:2], np.asarray(payload)[s][:2])
+
+
+@pytest.fixture(scope="module")
+def turning(tmp_path_factory):
+    """The curve (-0.2 rad/s) on MuJoCo C read in the command frame: 60 steps of
+    four environments under random actions, with play's world for it."""
+    import jax
+
+    import quadteam
+    from quadteam.export import write_world
+
+    env = quadteam.make_env("curve", backend="mujoco", observation_frame="command")
+    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 4))
+    key, states = jax.random.PRNGKey(1), []
+    for _ in range(60):
+        key, k = jax.random.split(key)
+        action = 0.3 * jax.random.normal(k, (4, env.num_agents, env.action_size))
+        state = step(state, action)
+        states.append(state)
+    out = tmp_path_factory.mktemp("world")
+    write_world(env.config, out)
+    return env, states, out
+
+
+def test_the_command_frame_reads_the_heading_error(turning):
+    """In the command frame the payload's yaw is r_aa's heading error and its
+    velocity is read against the commanded heading."""
+    from quadteam import targets
+
+    env, states, _ = turning
+    state = states[-1]
+    heading = np.asarray(state.info["heading"])
+    assert np.allclose(heading, -0.2 * 60 * env.dt, atol=1e-5)  # the frame has turned
+    row = np.asarray(state.obs)[:, 0]  # robot 0's row in each environment
+    theta = row[:, obs.payload_index(4, "theta")]
+    np.testing.assert_allclose(theta[:, 2], np.asarray(state.info["yaw_error_history"])[:, -1],
+                               atol=1e-5)  # fmt: skip
+    import jax
+
+    kin = jax.vmap(env._read)(state.data, state.info)  # the world-frame readings
+    for agent in range(4):
+        got = row[:, obs.agent_index(4, row=0, agent=agent, name="theta")]
+        want = np.asarray(kin.agent_euler)[:, agent]
+        np.testing.assert_allclose(got[:, :2], want[:, :2], atol=1e-6)  # roll, pitch as they are
+        np.testing.assert_allclose(got[:, 2], targets.wrap_angle(want[:, 2] - heading), atol=1e-5)
+    v = row[:, obs.payload_index(4, "v")]
+    c, s_ = np.cos(heading), np.sin(heading)
+    world_v = np.asarray(kin.payload_vel)
+    np.testing.assert_allclose(v[:, 0], c * world_v[:, 0] + s_ * world_v[:, 1], atol=1e-5)
+    np.testing.assert_allclose(v[:, 1], -s_ * world_v[:, 0] + c * world_v[:, 1], atol=1e-5)
+
+
+def test_play_reads_the_command_frame_as_the_environment_does(turning):
+    """quadteam.play's world, told the commanded heading, computes the
+    environment's observations from the same physics states."""
+    from types import SimpleNamespace
+
+    from quadteam.play import World
+
+    env, states, out = turning
+    world = World(out)
+    assert world.observation_frame == "command"
+    command = np.array([0.5, 0.0, -0.2])
+    for state in states[29:31]:
+        for e in range(4):
+            if int(state.info["step"][e]) == 0:  # reset this step
+                continue
+            d = SimpleNamespace(**{k: np.asarray(getattr(state.data, k))[e].astype(np.float64)
+                                   for k in ("qpos", "qvel", "sensordata")})  # fmt: skip
+            got = world.observe(d, 0, command, heading=float(state.info["heading"][e]))[0]
+            np.testing.assert_allclose(got, np.asarray(state.obs)[e], rtol=1e-5, atol=2e-5)

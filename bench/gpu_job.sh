@@ -18,7 +18,10 @@
 #                                a second call on the same machine, kept warm
 #                                (runs/ stays there between calls), since the
 #                                recipe's 850 iterations do not fit one call;
-#                                OUT gets the same files
+#                                OUT gets the same files.  The first call sets
+#                                the whole run's length (TRAIN_ITERS=850, say,
+#                                with TRAIN_S stopping it): the noise schedule
+#                                is a share of it, so resume keeps it
 #   bench/gpu_job.sh bench OUT   the benchmark rows at batch 4096 (env,
 #                                physics limit, the three training layouts,
 #                                brax's PPO, MuJoCo C on the host's cores),
@@ -67,7 +70,7 @@ run_train() {
   # evaluation 240 s on top.
   timeout $((train_s + 240)) "$py" -m train.train --config gpu --run-dir "$run" \
     --num-iterations "$train_iters" --time-limit "$train_s" --final-eval "$final_eval" \
-    --no-progress "${train_args[@]}" >"$out/train.log" 2>&1
+    --no-progress ${train_args[@]+"${train_args[@]}"} >"$out/train.log" 2>&1
   local rc=$?
   log "train: exit $rc after $((SECONDS - t0)) s"
   collect_run

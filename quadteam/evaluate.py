@@ -157,6 +157,7 @@ def eval_scenario(run_dir: Path, ec: EvalConfig):
     check_team_size(run_dir, trained, train_cfg, ec.num_agents)
     overrides["num_agents"] = ec.num_agents or trained.scene.num_agents
     overrides["observation"] = trained.observation
+    overrides["observation_frame"] = trained.observation_frame  # as it read them
     overrides.update({"scan.x": trained.scan.x, "scan.y": trained.scan.y})  # what it reads
     if ec.payload_size is not None:
         overrides["payload_size"] = (*ec.payload_size, trained.scene.payload_size[2])

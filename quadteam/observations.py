@@ -231,17 +231,22 @@ fields (every robot's and the payload's yaw; the payload's position,
 velocity and angular velocity) are read.  ``world`` is the paper's;
 ``command`` is the frame of the commanded heading (the integral of the
 commanded yaw rate since the episode began, ``info["heading"]``), which
-turns with the command, so that a team tracking a turn reads the same
-numbers at every moment of it as a team walking straight does (beyond the
-paper).  The two are the same numbers while the yaw-rate command is 0."""
+turns with the command (beyond the paper): a team tracking a turn reads
+the yaws and velocities a team walking straight reads (the yaws are then
+the heading errors r_aa counts), where in the world frame they drift
+further from them the longer it turns.  The payload's position from its
+spawn point stays a point on the arc, turned.  The two frames give the
+same numbers while the yaw-rate command is 0."""
 
 
 def in_frame(agent: Array, payload: Array, frame_yaw: Array) -> tuple[Array, Array]:
     """The blocks of :func:`blocks` with their world-frame fields read in the
     frame of yaw ``frame_yaw`` (``[]``): the yaws less it (wrapped), the
     payload's x-y position, velocity and angular velocity turned by minus it.
-    Roll and pitch (ZYX Euler) and the z components do not change."""
+    Roll and pitch (ZYX Euler) and the z components do not change; at a
+    heading of 0 nothing does (the very numbers, not a rounding of them)."""
     jp = namespace(agent, payload, frame_yaw)
+    agent_in, payload_in = agent, payload
 
     def less(angle):  # wrapped only where it leaves [-pi, pi): exact at a heading of 0
         d = angle - frame_yaw
@@ -249,16 +254,25 @@ def in_frame(agent: Array, payload: Array, frame_yaw: Array) -> tuple[Array, Arr
 
     yaw = AGENT_SLICES["theta"].start + 2
     agent = jp.concatenate([agent[:, :yaw], less(agent[:, yaw : yaw + 1]), agent[:, yaw + 1 :]], -1)
-    back = targets.rot_z(-frame_yaw)
     parts = []
     for name, _ in PAYLOAD_LAYOUT:
         x = payload[PAYLOAD_SLICES[name]]
         if name == "theta":
             x = jp.concatenate([x[:2], less(x[2:])])
         else:  # p, v, omega: x-y turned, z as it is
-            x = jp.concatenate([back @ x[:2], x[2:]])
+            x = jp.concatenate([turn_xy(x[None, :2], frame_yaw)[0], x[2:]])
         parts.append(x)
-    return agent, jp.concatenate(parts)
+    unturned = frame_yaw == 0
+    return (jp.where(unturned, agent_in, agent),
+            jp.where(unturned, payload_in, jp.concatenate(parts)))  # fmt: skip
+
+
+def turn_xy(xy: Array, frame_yaw: Array) -> Array:
+    """World x-y vectors ``[N, 2]`` read in the frame of yaw ``frame_yaw``, written
+    out element by element (no matrix product a GPU might round in TF32)."""
+    jp = namespace(xy, frame_yaw)
+    c, s = jp.cos(frame_yaw), jp.sin(frame_yaw)
+    return jp.stack([c * xy[:, 0] + s * xy[:, 1], c * xy[:, 1] - s * xy[:, 0]], -1)
 
 
 # --- The local observation: one robot's own view, the same size for any team --
@@ -286,16 +300,18 @@ LOCAL_LAYOUT: tuple[tuple[str, int], ...] = (
     ("payload_p", 3),  # payload centre minus my trunk: x-y heading frame, z (m)
     ("payload_theta", 3),  # payload roll, pitch, and yaw minus mine (rad)
     ("payload_v", 3),  # payload velocity: x-y heading frame, z (m/s)
-    ("payload_omega", 3),  # payload angular velocity, world (rad/s)
+    ("payload_omega", 3),  # payload angular velocity, world or command frame (rad/s)
     *((f"{n}_{name}", k) for n in NEIGHBOURS for name, k in NEIGHBOUR_LAYOUT),
 )
 LOCAL_SLICES = slices(LOCAL_LAYOUT)
 LOCAL_SIZE = sum(n for _, n in LOCAL_LAYOUT)  # 72
 
 
-def local_rows(agent_blocks: Array, kin, tgt: dict) -> Array:
+def local_rows(agent_blocks: Array, kin, tgt: dict, frame_yaw: Array | None = None) -> Array:
     """Every robot's local observation, ``[A, LOCAL_SIZE]``, from its paper block
-    ``[A, 46]`` (of :func:`blocks`, noise included) and the step's readings."""
+    ``[A, 46]`` (of :func:`blocks`, noise included, in the frame of
+    ``frame_yaw``) and the step's readings.  Of what it adds only the payload's
+    angular velocity is a world-frame field; ``frame_yaw`` turns it too."""
     jp = namespace(agent_blocks, kin.agent_pos)
     num_agents = agent_blocks.shape[0]
     yaw = kin.agent_euler[:, 2]
@@ -315,7 +331,7 @@ def local_rows(agent_blocks: Array, kin, tgt: dict) -> Array:
         jp.broadcast_to(kin.payload_euler[:2], (num_agents, 2)),
         targets.wrap_angle(kin.payload_euler[2] - yaw)[:, None],
         mine(payload_v[:, :2]), payload_v[:, 2:],
-        jp.broadcast_to(kin.payload_angvel, (num_agents, 3)),
+        jp.broadcast_to(_in_frame_xy(kin.payload_angvel, frame_yaw), (num_agents, 3)),
     ]  # fmt: skip
     agents = np.arange(num_agents)
     for shift in (-1, 1):  # prev, next
@@ -323,6 +339,14 @@ def local_rows(agent_blocks: Array, kin, tgt: dict) -> Array:
         parts += [mine(xy[j] - xy), mine(vel[j] - vel),
                   targets.wrap_angle(yaw[j] - yaw)[:, None], s_vr[j]]  # fmt: skip
     return jp.concatenate(parts, axis=-1)
+
+
+def _in_frame_xy(v: Array, frame_yaw: Array | None) -> Array:
+    """A world vector ``[3]`` with its x-y read in the frame of ``frame_yaw`` (None: as it is)."""
+    if frame_yaw is None:
+        return v
+    jp = namespace(v, frame_yaw)
+    return jp.where(frame_yaw == 0, v, jp.concatenate([turn_xy(v[None, :2], frame_yaw)[0], v[2:]]))
 
 
 def local_noise_scales(noise) -> np.ndarray:

@@ -251,7 +251,7 @@ class World:
         frame = np.asarray(heading) if self.observation_frame == "command" else None
         blocks, payload = observations.blocks(kin, command, tgt, self.standing, frame)
         if self.observation == "local":
-            return observations.local_rows(blocks, kin, tgt), kin
+            return observations.local_rows(blocks, kin, tgt, frame), kin
         rows = observations.assemble(blocks, payload)
         if self.observation == "scan":
             under = self.heights[variant]
@@ -370,7 +370,7 @@ def _episodes(team: Team, world: World, command: np.ndarray, rng: np.random.Gene
         if queue:
             queue.append(action)
             action = queue.pop(0)
-        heading = (t + 1) * command[2] * world.dt  # the environment's, after this step
+        heading = commanded_heading(t + 1, command, world.dt)
         for e in np.flatnonzero(alive):
             played += 1
             alive[e], obs[e] = _step_one(world, starts[e], action[e], command, obs[e], events,
@@ -388,6 +388,12 @@ def _episodes(team: Team, world: World, command: np.ndarray, rng: np.random.Gene
         "policy_s": round(t_policy, 2),
     }
     return log, run
+
+
+def commanded_heading(steps: int, command: np.ndarray, dt: float) -> float:
+    """The environment's ``info["heading"]`` after ``steps`` control steps of a
+    constant command (0 at reset): what the command frame turns by."""
+    return steps * float(command[2]) * dt
 
 
 def _step_one(world: World, start, target: np.ndarray, command: np.ndarray, obs: np.ndarray,

@@ -70,7 +70,7 @@ class Readout:
             key_a, key_p = jax.random.split(jax.random.fold_in(info["rng"], info["step"]))
             draw = functools.partial(jax.random.uniform, minval=-1.0, maxval=1.0)
         if self.config.observation == "local":
-            rows = observations.local_rows(blocks, kin, tgt)
+            rows = observations.local_rows(blocks, kin, tgt, frame)
             if noisy:  # each robot its own sensors: a draw per row
                 rows = rows + self.local_noise_scale * draw(key_a, rows.shape)
             return rows

@@ -79,6 +79,36 @@ def test_the_command_frame_turns_the_world_fields_and_nothing_else(lib):
         assert x[2] == x0[2]
     s = obs.PAYLOAD_SLICES["theta"]
     np.testing.assert_array_equal(np.asarray(p)[s][:2], np.asarray(payload)[s][:2])
+    # The very numbers at a heading of 0, a yaw of +pi and a -0.0 included.
+    edge_agent, edge_payload = np.array(agent), np.array(payload)
+    edge_agent[:, yaw] = np.pi
+    edge_payload[obs.PAYLOAD_SLICES["v"].start] = -0.0
+    a0, p0 = obs.in_frame(lib.asarray(edge_agent), lib.asarray(edge_payload), lib.asarray(0.0))
+    assert np.asarray(a0).tobytes() == np.asarray(lib.asarray(edge_agent)).tobytes()
+    assert np.asarray(p0).tobytes() == np.asarray(lib.asarray(edge_payload)).tobytes()
+
+
+def test_the_local_row_turns_the_payloads_angular_velocity_too():
+    """Of what the local row adds, only the payload's angular velocity is a
+    world-frame field: the command frame turns its x-y and nothing else."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(1)
+    per_agent = {k: rng.normal(size=(4, 3)) for k in ("agent_pos", "agent_euler", "agent_vel")}
+    payload = ("payload_pos", "payload_vel", "payload_euler", "payload_angvel")
+    kin = SimpleNamespace(**per_agent, **{k: rng.normal(size=3) for k in payload})
+    blocks = rng.normal(size=(4, obs.AGENT_SIZE))
+    tgt = {"vertex": rng.normal(size=(4, 2))}
+    world = obs.local_rows(blocks, kin, tgt)
+    phi = -0.4
+    turned = obs.local_rows(blocks, kin, tgt, np.asarray(phi))
+    s = obs.LOCAL_SLICES["payload_omega"]
+    w = kin.payload_angvel
+    want = [np.cos(phi) * w[0] + np.sin(phi) * w[1], -np.sin(phi) * w[0] + np.cos(phi) * w[1], w[2]]
+    np.testing.assert_allclose(turned[:, s], np.broadcast_to(want, (4, 3)), atol=1e-12)
+    rest = np.delete(np.arange(obs.LOCAL_SIZE), np.arange(s.start, s.stop))
+    np.testing.assert_array_equal(turned[:, rest], world[:, rest])
+    assert obs.local_rows(blocks, kin, tgt, np.asarray(0.0)).tobytes() == world.tobytes()
 
 
 @pytest.fixture(scope="module")
@@ -108,11 +138,15 @@ def test_the_command_frame_reads_the_heading_error(turning):
     """In the command frame the payload's yaw is r_aa's heading error and its
     velocity is read against the commanded heading."""
     from quadteam import targets
+    from quadteam.play import commanded_heading
 
     env, states, _ = turning
     state = states[-1]
     heading = np.asarray(state.info["heading"])
-    assert np.allclose(heading, -0.2 * 60 * env.dt, atol=1e-5)  # the frame has turned
+    # The frame has turned, as play reckons it after as many steps (no reset here).
+    assert (np.asarray(state.info["step"]) == 60).all()
+    want = commanded_heading(60, np.array([0.5, 0.0, -0.2]), env.dt)
+    assert want == pytest.approx(-0.12) and np.allclose(heading, want, atol=1e-5)
     row = np.asarray(state.obs)[:, 0]  # robot 0's row in each environment
     theta = row[:, obs.payload_index(4, "theta")]
     np.testing.assert_allclose(theta[:, 2], np.asarray(state.info["yaw_error_history"])[:, -1],
@@ -151,3 +185,19 @@ def test_play_reads_the_command_frame_as_the_environment_does(turning):
                                    for k in ("qpos", "qvel", "sensordata")})  # fmt: skip
             got = world.observe(d, 0, command, heading=float(state.info["heading"][e]))[0]
             np.testing.assert_allclose(got, np.asarray(state.obs)[e], rtol=1e-5, atol=2e-5)
+
+
+def test_evaluate_reads_a_run_in_its_own_frame_in_any_scenario(tmp_path):
+    """A run trained in the command frame is evaluated in it, in its own
+    scenario and in another one (train.evaluate --scenario ...)."""
+    from quadteam import rundir
+    from quadteam.config import load_scenario
+    from quadteam.evaluate import EvalConfig, eval_scenario
+    from quadteam.train_config import TrainConfig
+
+    run = tmp_path / "turning-run"
+    run.mkdir()
+    rundir.save_config(run, load_scenario("curve", observation_frame="command"), TrainConfig())
+    for scenario in (None, "curve", "joystick", "straight"):
+        got = eval_scenario(run, EvalConfig(scenario=scenario))
+        assert got.observation_frame == "command", scenario

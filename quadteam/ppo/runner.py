@@ -104,6 +104,9 @@ _SAME_MEANING = {
     "scan": ("scenario", "scan"),  # the scan's grid: the same numbers of other points
     "scene.num_agents": ("scenario", "scene", "num_agents"),
 }
+# observation_frame is not among them: the frames read the same numbers under a
+# yaw-rate command of 0, so a straight run's policy starts a command-frame turn
+# as it was (the curve recipe's start).
 # Of these, what a policy for any team may change: its team's size.
 _ANY_TEAM_MAY_CHANGE = ("scene.num_agents",)
 

@@ -260,7 +260,7 @@ def in_frame(agent: Array, payload: Array, frame_yaw: Array) -> tuple[Array, Arr
         if name == "theta":
             x = jp.concatenate([x[:2], less(x[2:])])
         else:  # p, v, omega: x-y turned, z as it is
-            x = jp.concatenate([turn_xy(x[None, :2], frame_yaw)[0], x[2:]])
+            x = _in_frame_xy(x, frame_yaw)
         parts.append(x)
     unturned = frame_yaw == 0
     return (jp.where(unturned, agent_in, agent),

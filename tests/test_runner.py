@@ -124,6 +124,17 @@ def test_resume_without_a_checkpoint_is_a_clear_error(runs_c, tmp_path):
         train_cli.main(["--resume", str(tmp_path / "nowhere")])
 
 
+def test_a_warm_start_reads_a_checkpoint_without_orbax_warning(runs_c, caplog):
+    """Reading a checkpoint's item folder straight (--init-from's critic) made
+    orbax log "Metadata file does not exist" on every warm start; the read
+    itself needs only the item's own metadata."""
+    whole, _ = runs_c
+    with caplog.at_level("WARNING"):
+        tree = checkpoint.read_raw(whole / "checkpoints" / "4")
+    assert int(tree["iteration"]) == 4 and "value" in tree["params"]
+    assert not [r for r in caplog.records if "Metadata file" in r.getMessage()]
+
+
 def test_a_new_run_refuses_to_overwrite_an_old_one(runs_c):
     whole, _ = runs_c
     with pytest.raises(SystemExit, match="already holds a run"):

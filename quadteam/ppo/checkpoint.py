@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import logging
 import os
 import shutil
 import sys
@@ -197,11 +198,31 @@ def set_aside_damaged(directory: Path) -> list[tuple[Path, str]]:
     return moved
 
 
+class _NoItemMetadataWarning(logging.Filter):
+    """Drops orbax's "Metadata file does not exist" warning: read straight
+    from a checkpoint's item folder, as :func:`read_raw` does, orbax looks
+    for the step's metadata inside the item and warns on every warm start,
+    though the item's own metadata is all the read needs."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("Metadata file does not exist")
+
+
+@contextlib.contextmanager
+def _without_item_metadata_warning():
+    logger, quiet = logging.getLogger("absl"), _NoItemMetadataWarning()
+    logger.addFilter(quiet)
+    try:
+        yield
+    finally:
+        logger.removeFilter(quiet)
+
+
 def read_raw(step_dir: Path) -> dict:
     """Checkpoint ``step_dir`` as saved, without a template: nested dicts and
     lists of arrays (a warm start reads the parts it can use from it)."""
     path = (Path(step_dir) / "default").resolve()
-    with ocp.PyTreeCheckpointer() as ckpt:
+    with _without_item_metadata_warning(), ocp.PyTreeCheckpointer() as ckpt:
         meta = ckpt.metadata(path)
         tree = getattr(meta, "item_metadata", meta)  # the metadata's shape varies by version
         tree = getattr(tree, "tree", tree)

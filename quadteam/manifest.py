@@ -32,6 +32,9 @@ BACKS = {
     "speed-finetuned": "row 2: parameterized velocity (Fig. 7)",
     "recipe-curve-S0": "row 3: make train CONFIG=curve, from recipe-S0 (Fig. 5)",
     "curve-finetuned-long": "row 3: the old chain's curve, summaries only (the recipe replaced it)",
+    "curve-longer-S0": (
+        "row 3: the curve trained 1630 iterations in two runs (lab log 33; summaries, no policy)"
+    ),
     "fig8-polished": "row 4: decentralized against centralized (Fig. 8)",
     "terrain-finetuned-long-resumed": "row 5: rough terrain (Fig. 6); also the world test",
     "terrain-unseen-S0": "lab log 21: the terrain recipe's first run (summaries; policy dropped)",

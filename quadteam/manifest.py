@@ -33,7 +33,7 @@ BACKS = {
     "recipe-curve-S0": "row 3: make train CONFIG=curve, from recipe-S0 (Fig. 5)",
     "curve-finetuned-long": "row 3: the old chain's curve, summaries only (the recipe replaced it)",
     "curve-longer-S0": (
-        "row 3: the curve trained 1630 iterations in two runs (lab log 33; summaries, no policy)"
+        "row 3: the curve trained 2230 iterations in three runs (lab log 33; summaries, no policy)"
     ),
     "fig8-polished": "row 4: decentralized against centralized (Fig. 8)",
     "terrain-finetuned-long-resumed": "row 5: rough terrain (Fig. 6); also the world test",

@@ -31,7 +31,6 @@ BACKS = {
     "straight-S1-startnoise-550": "row 1b: the old chain's best straight policy, summaries only",
     "speed-finetuned": "row 2: parameterized velocity (Fig. 7)",
     "recipe-curve-S0": "row 3: make train CONFIG=curve, from recipe-S0 (Fig. 5)",
-    "curve-finetuned-long": "row 3: the old chain's curve, summaries only (the recipe replaced it)",
     "curve-longer-S0": (
         "row 3: the curve trained 2230 iterations in three runs (lab log 33; summaries, no policy)"
     ),

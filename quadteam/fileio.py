@@ -76,6 +76,41 @@ def atomic_savez_compressed(path: str | os.PathLike, **arrays: Any) -> None:
         f.flush()
 
 
+def save_figure(fig: Any, path: str | os.PathLike, dpi: int) -> Path:
+    """A matplotlib figure to ``path``, atomically; a PNG as a 256-colour palette
+    image.  A plot's flat colours and anti-aliased lines lose nothing a reader
+    sees, and the file is about a third of matplotlib's RGBA PNG (118 kB ->
+    40 kB for a run's learning curves): figures are committed under results/,
+    whose size every clone pays.  Another suffix (.svg, .pdf) is saved as is."""
+    import io
+
+    path = Path(path)
+    fmt = path.suffix[1:] or "png"
+    if fmt != "png":
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=dpi, format=fmt)
+        return path
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi, format="png")
+    atomic_write_bytes(path, quantize_png(buf.getvalue()))
+    return path
+
+
+def quantize_png(data: bytes, colors: int = 256) -> bytes:
+    """PNG bytes as a palette PNG of at most ``colors`` colours (median cut)."""
+    import io
+
+    from PIL import Image
+
+    with Image.open(io.BytesIO(data)) as im:
+        rgb = im.convert("RGB")  # matplotlib's alpha is opaque on a white face
+    out = io.BytesIO()
+    rgb.quantize(colors=colors, method=Image.Quantize.MEDIANCUT).save(
+        out, format="PNG", optimize=True
+    )
+    return out.getvalue()
+
+
 def remove_stray_temporaries(directory: str | os.PathLike) -> list[Path]:
     """Deletes the ``.<name>.*.tmp`` files a killed writer left in ``directory``.
 

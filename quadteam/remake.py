@@ -277,13 +277,12 @@ def _draw_curves(run_dir: Path, out: Path) -> Path:
     import matplotlib.pyplot as plt
 
     from quadteam import results
-    from quadteam.fileio import atomic_path
+    from quadteam.fileio import save_figure
 
     fig = results.plot_learning_curves(results.load_metrics(run_dir))
     out = Path(out) / "learning_curves.png"
     out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=70, format="png")
+    save_figure(fig, out, dpi=70)
     plt.close(fig)
     return out
 

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from quadteam.fileio import atomic_path
+from quadteam.fileio import save_figure
 from quadteam.rundir import CONFIG_FILE, METRICS_FILE, metrics_path, read_metrics
 
 REPO = Path(__file__).resolve().parent.parent
@@ -195,8 +195,7 @@ def plot_sweep(run_dir: Path, name: str = "sweep", out: Path | None = None) -> P
         ax.legend(fontsize=7)
     fig.suptitle(f"{rows[0]['scenario']}: {run_dir.name}")
     fig.tight_layout()
-    with atomic_path(out) as tmp:  # the figure sits beside the tables: as whole as they are
-        fig.savefig(tmp, dpi=110, format=Path(out).suffix[1:] or "png")
+    save_figure(fig, out, dpi=110)  # atomic: it sits beside the tables, as whole as they are
     plt.close(fig)
     return out
 
@@ -259,8 +258,7 @@ def plot_comparison(out_stem: Path, out: Path | None = None) -> Path:
                  f"{rows[0]['forward_speed']:g} m/s, "
                  f"{'mean' if rows[0]['deterministic'] else 'stochastic'} policy")  # fmt: skip
     fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=110, format=Path(out).suffix[1:] or "png")
+    save_figure(fig, out, dpi=110)
     plt.close(fig)
     return out
 

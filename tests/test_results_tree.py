@@ -37,3 +37,42 @@ def test_the_notebook_is_kept_without_outputs():
     for cell in nb["cells"]:
         if cell["cell_type"] == "code":
             assert cell.get("outputs") == [] and cell.get("execution_count") is None
+
+
+def test_committed_figures_are_palette_pngs():
+    """What quadteam.fileio.save_figure writes: a plain matplotlib PNG would be
+    about three times the size in every clone."""
+    from PIL import Image
+
+    pngs = sorted((ROOT / "results").rglob("*.png"))
+    assert pngs
+    for png in pngs:
+        with Image.open(png) as im:
+            assert im.mode == "P", f"{png.relative_to(ROOT)} is {im.mode}, not a palette PNG"
+
+
+def test_save_figure_keeps_what_a_reader_sees_in_a_third_of_the_bytes(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from PIL import Image
+
+    from quadteam.fileio import save_figure
+
+    fig, ax = plt.subplots(figsize=(6, 3))
+    t = np.linspace(0, 4, 400)
+    for k in range(5):
+        ax.plot(t, np.sin(t * (k + 1)) * 0.2 + k * 0.1, label=f"{k}")
+    ax.legend()
+    fig.savefig(tmp_path / "plain.png", dpi=110, format="png")
+    assert save_figure(fig, tmp_path / "small.png", dpi=110) == tmp_path / "small.png"
+    save_figure(fig, tmp_path / "vector.svg", dpi=110)
+    plt.close(fig)
+    with Image.open(tmp_path / "plain.png") as a, Image.open(tmp_path / "small.png") as b:
+        assert b.mode == "P" and a.size == b.size
+        diff = np.abs(np.asarray(a.convert("RGB"), float) - np.asarray(b.convert("RGB"), float))
+    assert diff.mean() < 1.0  # of 255, over every pixel and channel
+    assert (tmp_path / "small.png").stat().st_size < (tmp_path / "plain.png").stat().st_size / 2
+    assert (tmp_path / "vector.svg").read_text().lstrip().startswith("<?xml")

@@ -35,7 +35,7 @@ def test_a_bad_headline_list_is_one_line(tmp_path):
     bad.write_text('[[headline]]\nrow = "9"\nruns = ["results/recipe-S0"]\nmasses = [-8]\n')
     with pytest.raises(ValueError, match=r"row 9\): masses=\(-8.0,\) must all be positive"):
         remake.load_headlines(bad)
-    with pytest.raises(SystemExit, match=r"--rows 9: not in the list \(rows: 0, 1, 2, 3, 5"):
+    with pytest.raises(SystemExit, match=r"--rows 9: not in the list \(rows: 0, 0b, 1, 2, 3, 5"):
         results_cli.main(["--rows", "9", "--out", str(tmp_path / "o")])
 
 

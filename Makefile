@@ -26,7 +26,7 @@ help:
 	@echo "                    the recipe from scratch (~1 h on 2 cores) into runs/recipe-straight,"
 	@echo "                    then its own evaluation; CONFIG picks train/configs/<name>.toml"
 	@echo "make test           every test (~8 min on 2 cores); make test-fast: not the slow ones"
-	@echo "make results        every headline of RESULTS.md evaluated again and checked (~19 min)"
+	@echo "make results        every headline of RESULTS.md evaluated again and checked (~20 min)"
 	@echo "make bench          throughput of both physics backends (PERF.md)"
 	@echo "make setup          only the virtual environment (.venv) with the pinned dependencies"
 	@echo "make lint | format  ruff; make clean: remove .venv and caches"
@@ -77,7 +77,7 @@ bench: setup
 	$(PY) -m quadteam.benchmark --scenario $(SCENARIOS) --backend $(BACKENDS) --batch $(BATCH) --steps $(STEPS) $(BENCH_ARGS) --out bench/results/bench.local.json
 
 # Every headline evaluation of RESULTS.md made again, checked against the
-# committed numbers, and its figures redrawn (about 19 min on 2 cores).
+# committed numbers, and its figures redrawn (about 20 min on 2 cores).
 results: setup
 	$(PY) -m train.results $(ARGS)
 

@@ -85,7 +85,7 @@ def save_figure(fig: Any, path: str | os.PathLike, dpi: int) -> Path:
     import io
 
     path = Path(path)
-    fmt = path.suffix[1:] or "png"
+    fmt = (path.suffix[1:] or "png").lower()
     if fmt != "png":
         with atomic_path(path) as tmp:
             fig.savefig(tmp, dpi=dpi, format=fmt)
@@ -103,7 +103,9 @@ def quantize_png(data: bytes, colors: int = 256) -> bytes:
     from PIL import Image
 
     with Image.open(io.BytesIO(data)) as im:
-        rgb = im.convert("RGB")  # matplotlib's alpha is opaque on a white face
+        rgba = im.convert("RGBA")
+    # Onto white, so a transparent figure (savefig.transparent) reads as one.
+    rgb = Image.alpha_composite(Image.new("RGBA", rgba.size, "white"), rgba).convert("RGB")
     out = io.BytesIO()
     rgb.quantize(colors=colors, method=Image.Quantize.MEDIANCUT).save(
         out, format="PNG", optimize=True

@@ -62,17 +62,31 @@ def test_save_figure_keeps_what_a_reader_sees_in_a_third_of_the_bytes(tmp_path):
     from quadteam.fileio import save_figure
 
     fig, ax = plt.subplots(figsize=(6, 3))
-    t = np.linspace(0, 4, 400)
-    for k in range(5):
-        ax.plot(t, np.sin(t * (k + 1)) * 0.2 + k * 0.1, label=f"{k}")
-    ax.legend()
-    fig.savefig(tmp_path / "plain.png", dpi=110, format="png")
-    assert save_figure(fig, tmp_path / "small.png", dpi=110) == tmp_path / "small.png"
-    save_figure(fig, tmp_path / "vector.svg", dpi=110)
-    plt.close(fig)
-    with Image.open(tmp_path / "plain.png") as a, Image.open(tmp_path / "small.png") as b:
-        assert b.mode == "P" and a.size == b.size
-        diff = np.abs(np.asarray(a.convert("RGB"), float) - np.asarray(b.convert("RGB"), float))
-    assert diff.mean() < 1.0  # of 255, over every pixel and channel
+    try:
+        t = np.linspace(0, 4, 400)
+        for k in range(5):
+            ax.plot(t, np.sin(t * (k + 1)) * 0.2 + k * 0.1, label=f"{k}")
+        ax.legend()
+        fig.savefig(tmp_path / "plain.png", dpi=110, format="png")
+        assert save_figure(fig, tmp_path / "small.png", dpi=110) == tmp_path / "small.png"
+        save_figure(fig, tmp_path / "upper.PNG", dpi=110)
+        fig.patch.set_alpha(0.0)  # a transparent figure is put on white
+        ax.patch.set_alpha(0.0)
+        save_figure(fig, tmp_path / "clear.png", dpi=110)
+        save_figure(fig, tmp_path / "vector.svg", dpi=110)
+    finally:
+        plt.close(fig)
+
+    def rgb(name):
+        with Image.open(tmp_path / name) as im:
+            assert im.mode == ("RGBA" if name == "plain.png" else "P"), name
+            return np.asarray(im.convert("RGB"), float)
+
+    plain = rgb("plain.png")
+    ink = (plain < 250).any(axis=-1)  # the lines, text and axes, not the white around them
+    assert 0.02 < ink.mean() < 0.5
+    for name in ("small.png", "upper.PNG", "clear.png"):
+        diff = np.abs(plain - rgb(name)).max(axis=-1)[ink]  # of 255, the worst channel
+        assert diff.mean() < 4 and np.percentile(diff, 99) < 32, (name, diff.mean())
     assert (tmp_path / "small.png").stat().st_size < (tmp_path / "plain.png").stat().st_size / 2
     assert (tmp_path / "vector.svg").read_text().lstrip().startswith("<?xml")

@@ -185,6 +185,23 @@ def to_host(tree: Any) -> Any:
     return jax.tree.map(whole, tree)
 
 
+# What a collective says when another process is gone: jax's JaxRuntimeError
+# ("UNAVAILABLE: Connection closed by peer"), or, for gloo's collective inside
+# a jitted program (process_allgather's), a ValueError: "UNKNOWN: Gloo
+# AllGather failed: ... Read error ...: Connection reset by peer" (jax 0.10,
+# a peer killed between two iterations).
+_PEER_LOST = ("Gloo", "gloo", "Connection reset by peer", "Connection closed by peer",
+              "UNAVAILABLE", "DEADLINE_EXCEEDED")  # fmt: skip
+
+
+def collective_failed(e: BaseException) -> bool:
+    """Whether ``e`` is a collective that failed, most likely because another
+    process of the run is gone (the caller asks only in a distributed run)."""
+    if isinstance(e, jax.errors.JaxRuntimeError):
+        return True
+    return isinstance(e, ValueError) and any(mark in str(e) for mark in _PEER_LOST)
+
+
 def any_process(*flags: bool) -> Any:
     """Whether each flag is true on any process (a collective, so also a barrier;
     alone: the flags).  One flag gives a bool, several a tuple."""

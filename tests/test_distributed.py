@@ -275,6 +275,24 @@ def test_a_collective_that_fails_before_training_is_one_line():
     )
     with pytest.raises(SystemExit, match=r"^error: the processes disagree on the run's config"):
         train._before_training(differ)
+
+    def gloo(*_):  # gloo's allgather inside a jitted program, a peer killed (jax 0.10)
+        raise ValueError("UNKNOWN: Gloo AllGather failed: [external/gloo/gloo/transport/"
+                         "tcp/pair.cc:538] Read error [127.0.0.1]:38623: Connection reset "
+                         "by peer")  # fmt: skip
+
+    with pytest.raises(SystemExit, match=r"^error: another process of this distributed run is "
+                       r"gone, or failed \(UNKNOWN: Gloo AllGather failed: .*Connection reset "
+                       r"by peer; its own log says why\); nothing was trained$"):  # fmt: skip
+        train._before_training(gloo)
+
+    def bad_value(*_):  # any other ValueError is not a peer gone: raised as it is
+        raise ValueError("shapes (3,) and (4,) differ")
+
+    with pytest.raises(ValueError, match="shapes"):
+        train._before_training(bad_value)
+    assert not distributed.collective_failed(ValueError("shapes (3,) and (4,) differ"))
+    assert not distributed.collective_failed(KeyError("UNAVAILABLE"))
     assert train._before_training(distributed.broadcast_text, "runs/x") == "runs/x"
 
 

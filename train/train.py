@@ -287,7 +287,9 @@ def _before_training(collective, *args):
 
     try:
         return collective(*args)
-    except jax.errors.JaxRuntimeError as e:
+    except (jax.errors.JaxRuntimeError, ValueError) as e:
+        if not distributed.collective_failed(e):
+            raise
         raise SystemExit(f"error: {runner.peer_gone(e)}; nothing was trained") from None
     except RuntimeError as e:
         raise SystemExit(f"error: {e}") from None

@@ -603,8 +603,8 @@ def train(
                           notes, run_info)  # fmt: skip
     except OSError as e:
         raise _start_error(e, run_dir) from None
-    except jax.errors.JaxRuntimeError as e:  # a collective outside the loop: a peer gone
-        if not distributed.is_multiprocess():
+    except (jax.errors.JaxRuntimeError, ValueError) as e:  # a collective outside the loop
+        if not (distributed.is_multiprocess() and distributed.collective_failed(e)):
             raise
         raise _process_lost(e, None, run_dir) from None
     finally:
@@ -958,8 +958,8 @@ def _loop(env, cfg, run_dir, mgr, state, compiled, compile_s, t0, resume, progre
                     bar.write(f"time limit of {time_limit_s or 0:.0f} s reached after {done_it} "
                               "iterations")  # fmt: skip
                 break
-    except jax.errors.JaxRuntimeError as e:
-        if not distributed.is_multiprocess():
+    except (jax.errors.JaxRuntimeError, ValueError) as e:  # a collective: a peer gone
+        if not (distributed.is_multiprocess() and distributed.collective_failed(e)):
             raise
         raise _process_lost(e, mgr, run_dir) from None
     except KeyboardInterrupt:  # a third Ctrl-C: stop now, say what is kept

@@ -13,6 +13,8 @@
 #                                evaluate the returned policy elsewhere);
 #                                OUT gets config.json, policy.npz,
 #                                metrics.jsonl.gz, eval.tar and train.log
+#                                CONFIG=gpu-joystick trains that recipe instead
+#                                (into runs/gpu-joystick; RUN=DIR names another)
 #   bench/gpu_job.sh resume OUT  the same run continued from its last checkpoint
 #                                for at most TRAIN_S more seconds of training:
 #                                a second call on the same machine, kept warm
@@ -46,7 +48,9 @@ final_eval=${FINAL_EVAL:-64}
 # More flags for train.train's first call (a smoke test on a CPU, say:
 # TRAIN_ARGS="--num-envs 8 --unroll-length 5 --backend mujoco").
 read -r -a train_args <<<"${TRAIN_ARGS:-}"
-run=runs/gpu-straight
+# Which recipe 'train' runs (a file of train/configs/), and its run directory.
+config=${CONFIG:-gpu}
+if [ "$config" = gpu ]; then run=${RUN:-runs/gpu-straight}; else run=${RUN:-runs/$config}; fi
 status=0
 
 log() { echo "[gpu_job $(date +%H:%M:%S)] $*" | tee -a "$out/job.log"; }
@@ -64,11 +68,11 @@ collect_run() {
 
 run_train() {
   rm -rf "$run"
-  log "train: ${train_iters} iterations, at most ${train_s} s of training, into $run"
+  log "train: $config, ${train_iters} iterations, at most ${train_s} s of training, into $run"
   local t0=$SECONDS
   # Compilation is excluded from the time limit; allow it and the end-of-run
   # evaluation 240 s on top.
-  timeout $((train_s + 240)) "$py" -m train.train --config gpu --run-dir "$run" \
+  timeout $((train_s + 240)) "$py" -m train.train --config "$config" --run-dir "$run" \
     --num-iterations "$train_iters" --time-limit "$train_s" --final-eval "$final_eval" \
     --no-progress ${train_args[@]+"${train_args[@]}"} >"$out/train.log" 2>&1
   local rc=$?

@@ -188,6 +188,10 @@ def test_fine_tuning_starts_from_the_given_policy(runs_c, tmp_path):
     bare.write_bytes((whole / "policy.npz").read_bytes())
     warm = runner.WarmStart.of(bare)
     assert warm.critic is None and "start fresh" in warm.describe()
+    assert "--value_warmup_iterations" in warm.describe()
+    # A run that warms the new critic up says so instead of suggesting it.
+    assert "first 10 iterations fit the new critic" in warm.describe(10)
+    assert "--value_warmup_iterations" not in warm.describe(10)
     # A fresh run of the same seed does not start there.
     fresh = tmp_path / "fresh"
     train_cli.main([*args, "--run-dir", str(fresh)])

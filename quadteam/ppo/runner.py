@@ -213,16 +213,18 @@ class WarmStart:
         return dataclasses.replace(self, arrays=_widen_arrays(self.arrays, paper, k, var),
                                    critic=critic, widened=k)  # fmt: skip
 
-    def describe(self) -> str:
-        """One line: what the new run starts from."""
+    def describe(self, warmup_iterations: int = 0) -> str:
+        """One line: what the new run starts from (``warmup_iterations``: the
+        run's value warm-up, named where the critic is fresh)."""
         scan = (f"; the scan's {self.widened} inputs added with zero weights (and their "
                 "statistics from the top level's terrains), so it acts as its source until "
                 "it learns to read them"
                 if self.widened else "")  # fmt: skip
         if self.critic is None:
+            fit = (f"its first {warmup_iterations} iterations fit the new critic alone"
+                   if warmup_iterations else "--value_warmup_iterations fits the new critic first")
             return (f"policy and observation statistics from {self.path}; the critic and "
-                    f"optimizer start fresh ({self.critic_from}: --value_warmup_iterations "
-                    f"fits the new critic first){scan}")  # fmt: skip
+                    f"optimizer start fresh ({self.critic_from}: {fit}){scan}")  # fmt: skip
         return (f"policy, observation statistics, critic and Adam's moments from "
                 f"{self.critic_from}{scan}")  # fmt: skip
 
@@ -716,7 +718,7 @@ def _record_start(run_dir, env, cfg, resume, init_from, notes, run_info) -> None
         (run_dir / INIT_FILE).unlink(missing_ok=True)
         if init_from is not None:
             init_from.record(run_dir)
-            print(f"fine-tuning: {init_from.describe()}", flush=True)
+            print(f"fine-tuning: {init_from.describe(cfg.value_warmup_iterations)}", flush=True)
     if resume:  # before the manager lists the steps: a damaged one is moved aside
         for bad, why in checkpoint.set_aside_damaged(run_dir / CHECKPOINT_DIR):
             print(f"warning: checkpoint {bad.name} is damaged ({why}), moved to {bad}; "

@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
-# Everything one GPU lease should yield, written under one output folder as
-# it goes, so a call cut short keeps what was finished:
+# Everything one session on a GPU should yield, written under one output folder
+# as it goes, so a job cut short keeps what was finished:
 #
 #   bench/gpu_job.sh train OUT   the recipe sized for one GPU (straight, 8 kg,
 #                                train/configs/gpu.toml) with its schedule
 #                                shortened to TRAIN_ITERS iterations (default
-#                                200, about 300 s on one H200) to fit one call,
+#                                200, about 300 s on one H200) to fit one job,
 #                                at most TRAIN_S seconds of training (default
 #                                400), checkpointed at the end,
 #                                then its end-of-run evaluation on MuJoCo C
@@ -17,10 +17,10 @@
 #                                (into runs/gpu-joystick; RUN=DIR names another)
 #   bench/gpu_job.sh resume OUT  the same run continued from its last checkpoint
 #                                for at most TRAIN_S more seconds of training:
-#                                a second call on the same machine, kept warm
-#                                (runs/ stays there between calls), since the
-#                                recipe's 850 iterations do not fit one call;
-#                                OUT gets the same files.  The first call sets
+#                                a second job on the same machine
+#                                (runs/ stays there between jobs), since the
+#                                recipe's 850 iterations do not fit one job;
+#                                OUT gets the same files.  The first job sets
 #                                the whole run's length (TRAIN_ITERS=850, say,
 #                                with TRAIN_S stopping it): the noise schedule
 #                                is a share of it, so resume keeps it
@@ -55,7 +55,7 @@ status=0
 
 log() { echo "[gpu_job $(date +%H:%M:%S)] $*" | tee -a "$out/job.log"; }
 
-# What a call returns of the run: a lease returns at most 8 files, so the
+# What a job returns of the run: a few files are easier to copy back, so the
 # evaluation summaries travel as one tar.
 collect_run() {
   for f in config.json policy.npz; do
@@ -83,7 +83,7 @@ run_train() {
 
 run_resume() {
   if [ ! -d "$run/checkpoints" ]; then
-    log "resume: no $run/checkpoints on this machine (a fresh one: the last call's machine went back); run 'train' instead"
+    log "resume: no $run/checkpoints on this machine (a fresh machine: the run it would continue is not here); run 'train' instead"
     return 1
   fi
   log "resume: $run for at most ${train_s} s more of training"

@@ -13,14 +13,18 @@
 #                                evaluate the returned policy elsewhere);
 #                                OUT gets config.json, policy.npz,
 #                                metrics.jsonl.gz, eval.tar and train.log
-#                                CONFIG=gpu-joystick trains that recipe instead
-#                                (into runs/gpu-joystick; RUN=DIR names another)
+#                                CONFIG=gpu-joystick trains that recipe instead,
+#                                at its own length unless TRAIN_ITERS is set
+#                                (into runs/gpu-joystick; RUN=DIR names another;
+#                                train deletes only a folder it made itself)
 #   bench/gpu_job.sh resume OUT  the same run continued from its last checkpoint
 #                                for at most TRAIN_S more seconds of training:
 #                                a second job on the same machine
 #                                (runs/ stays there between jobs), since the
 #                                recipe's 850 iterations do not fit one job;
-#                                OUT gets the same files.  The first job sets
+#                                OUT gets the same files; with no CONFIG or RUN
+#                                it continues the run 'train' last started here.
+#                                The first job sets
 #                                the whole run's length (TRAIN_ITERS=850, say,
 #                                with TRAIN_S stopping it): the noise schedule
 #                                is a share of it, so resume keeps it
@@ -43,14 +47,34 @@ mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 py=${PYTHON:-python3}
 train_s=${TRAIN_S:-400}
-train_iters=${TRAIN_ITERS:-200}
 final_eval=${FINAL_EVAL:-64}
 # More flags for train.train's first call (a smoke test on a CPU, say:
 # TRAIN_ARGS="--num-envs 8 --unroll-length 5 --backend mujoco").
 read -r -a train_args <<<"${TRAIN_ARGS:-}"
+for a in ${train_args[@]+"${train_args[@]}"}; do
+  case "$a" in --run-dir|--run-dir=*|--run_dir|--run_dir=*)
+    echo "bench/gpu_job.sh: name the run directory with RUN=DIR, not in TRAIN_ARGS (resume and the files it returns read RUN)" >&2
+    exit 2 ;;
+  esac
+done
 # Which recipe 'train' runs (a file of train/configs/), and its run directory.
+# The straight recipe is cut to 200 iterations unless TRAIN_ITERS says
+# otherwise (the schedule then finishes in one job); any other recipe keeps
+# its own length unless TRAIN_ITERS is set.
 config=${CONFIG:-gpu}
-if [ "$config" = gpu ]; then run=${RUN:-runs/gpu-straight}; else run=${RUN:-runs/$config}; fi
+if [ "$config" = gpu ]; then
+  run=${RUN:-runs/gpu-straight}; train_iters=${TRAIN_ITERS:-200}
+else
+  run=${RUN:-runs/$config}; train_iters=${TRAIN_ITERS:-}
+fi
+# 'train' records the run it started here, and 'resume' without CONFIG or RUN
+# continues that one, not the straight recipe's folder.
+last=runs/.gpu_job_last
+if [ "$part" = resume ] && [ -z "${CONFIG:-}" ] && [ -z "${RUN:-}" ] && [ -f "$last" ]; then
+  run=$(cat "$last")
+fi
+# What 'train' may delete: only a folder it made itself (this marker in it).
+marker=.gpu_job_run
 status=0
 
 log() { echo "[gpu_job $(date +%H:%M:%S)] $*" | tee -a "$out/job.log"; }
@@ -67,13 +91,19 @@ collect_run() {
 }
 
 run_train() {
+  if [ -e "$run" ] && [ ! -f "$run/$marker" ]; then
+    log "train: $run exists and was not made by this script; not deleting it (RUN=another folder, or remove it yourself)"
+    return 1
+  fi
   rm -rf "$run"
-  log "train: $config, ${train_iters} iterations, at most ${train_s} s of training, into $run"
+  mkdir -p "$run" && touch "$run/$marker" && echo "$run" >"$last"
+  local iters=(); [ -n "$train_iters" ] && iters=(--num-iterations "$train_iters")
+  log "train: $config, ${train_iters:-its own number of} iterations, at most ${train_s} s of training, into $run"
   local t0=$SECONDS
   # Compilation is excluded from the time limit; allow it and the end-of-run
   # evaluation 240 s on top.
   timeout $((train_s + 240)) "$py" -m train.train --config "$config" --run-dir "$run" \
-    --num-iterations "$train_iters" --time-limit "$train_s" --final-eval "$final_eval" \
+    ${iters[@]+"${iters[@]}"} --time-limit "$train_s" --final-eval "$final_eval" \
     --no-progress ${train_args[@]+"${train_args[@]}"} >"$out/train.log" 2>&1
   local rc=$?
   log "train: exit $rc after $((SECONDS - t0)) s"
@@ -88,8 +118,9 @@ run_resume() {
   fi
   log "resume: $run for at most ${train_s} s more of training"
   local t0=$SECONDS
+  # Appended: the train job's log stays when the same OUT is used again.
   timeout $((train_s + 240)) "$py" -m train.train --resume "$run" --time-limit "$train_s" \
-    --final-eval "$final_eval" --no-progress >"$out/train.log" 2>&1
+    --final-eval "$final_eval" --no-progress >>"$out/train.log" 2>&1
   local rc=$?
   log "resume: exit $rc after $((SECONDS - t0)) s"
   collect_run
@@ -120,7 +151,7 @@ run_bench() {
   return $rc
 }
 
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv >"$out/job.log" 2>&1 || true
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv >>"$out/job.log" 2>&1 || true
 case "$part" in
   train) run_train || status=1 ;;
   resume) run_resume || status=1 ;;

@@ -35,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import os
+import re
 from typing import Any
 
 import jax
@@ -190,16 +191,23 @@ def to_host(tree: Any) -> Any:
 # a jitted program (process_allgather's), a ValueError: "UNKNOWN: Gloo
 # AllGather failed: ... Read error ...: Connection reset by peer" (jax 0.10,
 # a peer killed between two iterations).
-_PEER_LOST = ("Gloo", "gloo", "Connection reset by peer", "Connection closed by peer",
-              "UNAVAILABLE", "DEADLINE_EXCEEDED")  # fmt: skip
+# Read from the message's start (an XLA status code, then gloo's own words), so
+# that a path or name in another error's text ("runs/gloo-test/...") is no match.
+_PEER_LOST = re.compile(
+    r"(UNAVAILABLE|DEADLINE_EXCEEDED): |[A-Z_]+: (Gloo |.*Connection (reset|closed) by peer)",
+    re.S,
+)
 
 
 def collective_failed(e: BaseException) -> bool:
     """Whether ``e`` is a collective that failed, most likely because another
-    process of the run is gone (the caller asks only in a distributed run)."""
+    process of the run is gone (the caller asks only in a distributed run).
+    The project's own errors (ValueError subclasses of its modules) never are."""
     if isinstance(e, jax.errors.JaxRuntimeError):
         return True
-    return isinstance(e, ValueError) and any(mark in str(e) for mark in _PEER_LOST)
+    if type(e) is not ValueError:  # a WarmStartMismatch, MetricsUnreadable, ...
+        return False
+    return _PEER_LOST.match(str(e)) is not None
 
 
 def any_process(*flags: bool) -> Any:

@@ -24,13 +24,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
 import time
 import tomllib
 from pathlib import Path
 from typing import Any
 
-from quadteam.fileio import atomic_write_text
+from quadteam.fileio import atomic_write_bytes, atomic_write_text
 
 REPO = Path(__file__).resolve().parent.parent
 HEADLINES = REPO / "results" / "headlines.toml"
@@ -237,7 +236,7 @@ def publish(records: list[dict[str, Any]], out: Path) -> list[Path]:
         scratch = Path(out) / _run_dir(run).name
         for drawn in dict.fromkeys(f for r in mine for f in r["figures"]):
             dest = _committed_path(run, scratch, Path(drawn))
-            shutil.copyfile(drawn, dest)
+            atomic_write_bytes(dest, Path(drawn).read_bytes())  # never half a figure
             copied.append(dest)
     return copied
 
@@ -264,7 +263,7 @@ def accept(records: list[dict[str, Any]], out: Path) -> list[Path]:
         for src in tables + figures:
             dest = _committed_path(run, scratch, src)
             dest.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(src, dest)
+            atomic_write_bytes(dest, src.read_bytes())
             copied.append(dest)
     return copied
 

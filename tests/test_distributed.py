@@ -293,6 +293,15 @@ def test_a_collective_that_fails_before_training_is_one_line():
         train._before_training(bad_value)
     assert not distributed.collective_failed(ValueError("shapes (3,) and (4,) differ"))
     assert not distributed.collective_failed(KeyError("UNAVAILABLE"))
+    # A path or name in another error's text is no peer gone; the project's own
+    # errors never are.
+    assert not distributed.collective_failed(ValueError("cannot read runs/gloo-test/x.json"))
+    assert not distributed.collective_failed(ValueError("UNAVAILABLE in the message's middle"))
+    from quadteam.ppo.runner import WarmStartMismatch
+
+    assert not distributed.collective_failed(WarmStartMismatch("UNAVAILABLE: runs/gloo"))
+    assert distributed.collective_failed(ValueError("UNAVAILABLE: Connection closed by peer"))
+    assert distributed.collective_failed(ValueError("DEADLINE_EXCEEDED: barrier timed out"))
     assert train._before_training(distributed.broadcast_text, "runs/x") == "runs/x"
 
 

@@ -201,3 +201,31 @@ def test_evaluate_reads_a_run_in_its_own_frame_in_any_scenario(tmp_path):
     for scenario in (None, "curve", "joystick", "straight"):
         got = eval_scenario(run, EvalConfig(scenario=scenario))
         assert got.observation_frame == "command", scenario
+
+
+def test_a_policy_that_turned_keeps_its_frame_and_a_straight_one_may_change_it():
+    """--init-from: the frames agree only while the command does not turn, so a
+    curve policy of the world frame is refused in a command-frame run, and the
+    straight recipe's policy starts one (the curve recipe's start)."""
+    import dataclasses
+    from pathlib import Path
+
+    import quadteam
+    from quadteam import rundir
+    from quadteam.ppo import runner
+    from quadteam.ppo.train import make_train
+
+    results = Path(__file__).resolve().parent.parent / "results"
+    for source, refused in (("recipe-curve-S0", True), ("recipe-S0", False)):
+        warm = runner.WarmStart.of(results / source)
+        scenario, cfg = rundir.load_config(results / source)
+        assert scenario.observation_frame == "world"
+        cfg = dataclasses.replace(cfg, num_envs=2, unroll_length=2, num_minibatches=1)
+        env = quadteam.make_env(dataclasses.replace(scenario, observation_frame="command"))
+        trainer = make_train(env, cfg)
+        if refused:
+            with pytest.raises(runner.WarmStartMismatch, match="observation_frame=world"):
+                warm.check(env, cfg, trainer)
+        else:
+            warm.check(env, cfg, trainer)
+        warm.check(quadteam.make_env(scenario), cfg, trainer)  # its own frame: accepted

@@ -44,7 +44,10 @@ def test_committed_figures_are_palette_pngs():
     about three times the size in every clone."""
     from PIL import Image
 
-    pngs = sorted((ROOT / "results").rglob("*.png"))
+    # The kept ones, of either case: the manifest's list (another test holds it
+    # equal to the tree), so a scratch figure beside them is not this test's.
+    listed = json.loads((ROOT / "results" / manifest.MANIFEST).read_text())["files"]
+    pngs = sorted(ROOT / "results" / f for f in listed if f.lower().endswith(".png"))
     assert pngs
     for png in pngs:
         with Image.open(png) as im:

@@ -106,7 +106,8 @@ _SAME_MEANING = {
 }
 # observation_frame is not among them: the frames read the same numbers under a
 # yaw-rate command of 0, so a straight run's policy starts a command-frame turn
-# as it was (the curve recipe's start).
+# as it was (the curve recipe's start).  A policy that trained under a turning
+# command read one frame only, so it keeps it (:meth:`WarmStart.check`).
 # Of these, what a policy for any team may change: its team's size.
 _ANY_TEAM_MAY_CHANGE = ("scene.num_agents",)
 
@@ -221,8 +222,11 @@ class WarmStart:
                 "it learns to read them"
                 if self.widened else "")  # fmt: skip
         if self.critic is None:
-            fit = (f"its first {warmup_iterations} iterations fit the new critic alone"
-                   if warmup_iterations else "--value_warmup_iterations fits the new critic first")
+            fit = (
+                f"its first {warmup_iterations} iterations fit the new critic alone"
+                if warmup_iterations
+                else "--value_warmup_iterations fits the new critic first"
+            )
             return (f"policy and observation statistics from {self.path}; the critic and "
                     f"optimizer start fresh ({self.critic_from}: {fit}){scan}")  # fmt: skip
         return (f"policy, observation statistics, critic and Adam's moments from "
@@ -263,6 +267,21 @@ class WarmStart:
                     f"--init-from {self.path}: its run has {name}={old!r}, this one {now!r}; "
                     "the policy would read or act on another scale"
                 )
+        self._check_frame(source["scenario"], new["scenario"])
+
+    def _check_frame(self, source: dict, new: dict) -> None:
+        """Refuses a change of observation frame where the source turned: the two
+        frames agree only while the commanded yaw rate is 0 (its range [0, 0])."""
+        old_frame = source.get("observation_frame", "world")
+        now_frame = new.get("observation_frame", "world")
+        turns = source.get("command", {}).get("yaw_rate", [0.0, 0.0])
+        if old_frame != now_frame and any(float(w) != 0.0 for w in turns):
+            raise WarmStartMismatch(
+                f"--init-from {self.path}: its run read observations in the {old_frame} frame "
+                f"under yaw-rate commands {list(turns)}, this one in the {now_frame} frame; "
+                f"the frames differ once the payload turns (--env observation_frame={old_frame} "
+                "keeps its frame)"
+            )
 
     def apply(self, state: TrainState) -> TrainState:
         """``state`` (fresh from ``Trainer.init``) with the loaded policy and statistics;

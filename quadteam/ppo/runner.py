@@ -253,35 +253,10 @@ class WarmStart:
         # Both as config.json holds them (tuples are lists there).
         source, new = json.loads(json.dumps(self.source_config)), json.loads(json.dumps(new))
         any_team = trainer.nets.layout.any_team and env.config.observation == "local"
-        for name, keys in _SAME_MEANING.items():
-            if any_team and name in _ANY_TEAM_MAY_CHANGE:
-                continue
-            if self.widened and name in ("observation", "scan"):  # for_env's paper -> scan
-                continue
-            old, now = source, new
-            for k in keys:
-                old = old.get(k) if isinstance(old, dict) else None
-                now = now.get(k) if isinstance(now, dict) else None
-            if old is not None and old != now:
-                raise WarmStartMismatch(
-                    f"--init-from {self.path}: its run has {name}={old!r}, this one {now!r}; "
-                    "the policy would read or act on another scale"
-                )
-        self._check_frame(source["scenario"], new["scenario"])
-
-    def _check_frame(self, source: dict, new: dict) -> None:
-        """Refuses a change of observation frame where the source turned: the two
-        frames agree only while the commanded yaw rate is 0 (its range [0, 0])."""
-        old_frame = source.get("observation_frame", "world")
-        now_frame = new.get("observation_frame", "world")
-        turns = source.get("command", {}).get("yaw_rate", [0.0, 0.0])
-        if old_frame != now_frame and any(float(w) != 0.0 for w in turns):
-            raise WarmStartMismatch(
-                f"--init-from {self.path}: its run read observations in the {old_frame} frame "
-                f"under yaw-rate commands {list(turns)}, this one in the {now_frame} frame; "
-                f"the frames differ once the payload turns (--env observation_frame={old_frame} "
-                "keeps its frame)"
-            )
+        skip = (_ANY_TEAM_MAY_CHANGE if any_team else ()) + (
+            ("observation", "scan") if self.widened else ()  # for_env's paper -> scan
+        )
+        _check_meaning(f"--init-from {self.path}", source, new, skip)
 
     def apply(self, state: TrainState) -> TrainState:
         """``state`` (fresh from ``Trainer.init``) with the loaded policy and statistics;
@@ -333,6 +308,34 @@ class WarmStart:
         if self.widened:  # a paper policy started on the scan observation (for_env)
             info["scan_inputs_added"] = self.widened
         atomic_write_text(run_dir / INIT_FILE, json.dumps(info, indent=2) + "\n")
+
+
+def _check_meaning(what: str, source: dict, new: dict, skip: tuple[str, ...]) -> None:
+    """Refuses a source run whose settings of :data:`_SAME_MEANING` (but ``skip``)
+    differ from the new run's, or that turned in another observation frame: the
+    two frames agree only while the commanded yaw rate is 0 (its range [0, 0])."""
+    for name, keys in _SAME_MEANING.items():
+        if name in skip:
+            continue
+        old, now = source, new
+        for k in keys:
+            old = old.get(k) if isinstance(old, dict) else None
+            now = now.get(k) if isinstance(now, dict) else None
+        if old is not None and old != now:
+            raise WarmStartMismatch(
+                f"{what}: its run has {name}={old!r}, this one {now!r}; "
+                "the policy would read or act on another scale"
+            )
+    old, now = source.get("scenario") or {}, new.get("scenario") or {}
+    old_frame = old.get("observation_frame", "world")
+    now_frame = now.get("observation_frame", "world")
+    turns = (old.get("command") or {}).get("yaw_rate", [0.0, 0.0])
+    if old_frame != now_frame and any(float(w) != 0.0 for w in turns):
+        raise WarmStartMismatch(
+            f"{what}: its run read observations in the {old_frame} frame under yaw-rate "
+            f"commands {list(turns)}, this one in the {now_frame} frame; the frames differ "
+            f"once the payload turns (--env observation_frame={old_frame} keeps its frame)"
+        )
 
 
 def _zero_rows(kernel, at: int, k: int) -> np.ndarray:

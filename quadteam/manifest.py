@@ -26,10 +26,7 @@ BACKS = {
     "recipe-S1": "row 0: make train, seed 1",
     "recipe-S2": "row 0: make train, seed 2",
     "speed-finetuned": "row 2: parameterized velocity (Fig. 7)",
-    "recipe-curve-S0": "row 3: make train CONFIG=curve, from recipe-S0 (Fig. 5)",
-    "curve-longer-S0": (
-        "row 3: the curve trained 2230 iterations in three runs (lab log 33; summaries, no policy)"
-    ),
+    "recipe-curve-S0": "row 3: make train CONFIG=curve, one run from recipe-S0's policy (Fig. 5)",
     "fig8-polished": "row 4: decentralized against centralized (Fig. 8)",
     "terrain-finetuned-long-resumed": "row 5: rough terrain (Fig. 6); also the world test",
     "terrain-unseen-S0": "lab log 21: the terrain recipe's first run (summaries; policy dropped)",

@@ -400,10 +400,14 @@ def test_a_config_file_can_chain_runs_with_init_from_and_run_dir(finished, tmp_p
     record = json.loads((target / runner.INIT_FILE).read_text())
     assert record["source_iteration"] == 2
     assert record["critic"] == str(finished / "checkpoints" / "2")
-    # The shipped chains name the straight recipe's run.
-    for name in ("curve", "terrain", "joystick"):
+    # The shipped chains name the straight recipe's run; the curve, its
+    # committed policy (one command on a fresh clone).
+    for name in ("terrain", "joystick"):
         text = (Path(train_cli.CONFIG_DIR) / f"{name}.toml").read_text()
         assert 'init_from = "runs/recipe-straight"' in text
+    curve = train_cli._read_config("curve")["init_from"]
+    repo = Path(train_cli.CONFIG_DIR).parent.parent
+    assert curve == "results/recipe-S0" and (repo / curve / "policy.npz").is_file()
     assert (
         'run_dir = "runs/recipe-straight"' in (Path(train_cli.CONFIG_DIR) / "cpu.toml").read_text()
     )

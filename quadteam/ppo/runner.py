@@ -107,7 +107,7 @@ _SAME_MEANING = {
 # observation_frame is not among them: the frames read the same numbers under a
 # yaw-rate command of 0, so a straight run's policy starts a command-frame turn
 # as it was (the curve recipe's start).  A policy that trained under a turning
-# command read one frame only, so it keeps it (:meth:`WarmStart.check`).
+# command read one frame only, so it keeps it (:func:`_check_meaning`).
 # Of these, what a policy for any team may change: its team's size.
 _ANY_TEAM_MAY_CHANGE = ("scene.num_agents",)
 

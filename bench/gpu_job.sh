@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Everything one session on a GPU should yield, written under one output folder
+# Everything the GPU part of the project should yield, written under one folder
 # as it goes, so a job cut short keeps what was finished:
 #
 #   bench/gpu_job.sh train OUT   the recipe sized for one GPU (straight, 8 kg,

@@ -96,7 +96,7 @@ run_train() {
     return 1
   fi
   rm -rf "$run"
-  mkdir -p "$run" && touch "$run/$marker" && echo "$run" >"$last"
+  mkdir -p "$run" "$(dirname "$last")" && touch "$run/$marker" && echo "$run" >"$last"
   local iters=(); [ -n "$train_iters" ] && iters=(--num-iterations "$train_iters")
   log "train: $config, ${train_iters:-its own number of} iterations, at most ${train_s} s of training, into $run"
   local t0=$SECONDS

@@ -395,11 +395,15 @@ def main(argv: list[str] | None = None) -> dict:
     p = build_parser()
     args = p.parse_args(argv)
     _check_args(p, args)
-    backends = list(dict.fromkeys(physics.resolve_backend(b) for b in args.backend))
+    envs = {}
     try:
-        envs = {(s, b): make_env(s, backend=b) for s in args.scenario for b in backends}
+        for s in args.scenario:
+            for b in dict.fromkeys(args.backend):
+                env = make_env(s, backend=b)  # auto: resolved for the scene
+                envs.setdefault((s, env.backend), env)  # auto and its choice: one row
     except ValueError as e:
         p.error(str(e))
+    backends = list(dict.fromkeys(b for _, b in envs))
     info = machine()
     print(
         f"quadteam env benchmark: {', '.join(args.scenario)} on {info['device']} "

@@ -252,6 +252,11 @@ class ScenarioConfig:
     with the yaw-rate command (beyond the paper; the same numbers while that
     command is 0); see :data:`quadteam.observations.FRAMES`."""
 
+    @property
+    def flat(self) -> bool:
+        """No heightfield terrain at any level: the scene stands on a plane."""
+        return not any(self.terrain.zscales)
+
     def __post_init__(self):
         validate(
             self,

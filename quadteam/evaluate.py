@@ -172,7 +172,7 @@ def eval_scenario(run_dir: Path, ec: EvalConfig):
     levels = base.terrain.num_levels
     overrides["initial_level"] = levels - 1 if ec.level is None else ec.level
     overrides["terrain.curriculum"] = "fixed"
-    overrides["backend"] = physics.resolve_backend(ec.backend)
+    overrides["backend"] = ec.backend  # auto: resolved by the environment (flat or not)
     overrides["reset_joint_noise"] = ec.joint_noise
     if ec.action_delay is not None:
         overrides["action_delay"] = ec.action_delay

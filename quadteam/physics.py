@@ -34,6 +34,7 @@ the environment records as ``event/nan`` exactly as it does for MJX.
 from __future__ import annotations
 
 import copy
+import importlib.util
 import os
 import threading
 import time
@@ -72,13 +73,35 @@ def check_backend(name: str) -> None:
         raise ValueError(f"backend={name!r} is unknown; choose one of {', '.join(BACKENDS)}")
 
 
-def resolve_backend(name: str) -> str:
-    """``mjx``, ``mjx-warp`` or ``mujoco`` for a backend name (``auto``: decided by
-    JAX's platform, ``mujoco`` on a CPU and ``mjx`` elsewhere)."""
+def warp_installed() -> bool:
+    """Whether NVIDIA Warp (``warp-lang``, the ``warp`` extra) can be imported;
+    not imported here."""
+    return importlib.util.find_spec("warp") is not None
+
+
+def resolve_backend(name: str, flat: bool = False) -> str:
+    """``mjx``, ``mjx-warp`` or ``mujoco`` for a backend name.  ``auto`` is decided
+    by JAX's platform: ``mujoco`` on a CPU; on an accelerator ``mjx-warp`` where
+    Warp is installed and the scene is ``flat`` (MuJoCo Warp keeps one
+    heightfield for the batch, see :func:`make_physics`), else ``mjx``.  The
+    Warp implementation trained 4.1 times as fast as the JAX one at 4096
+    environments on one H100 (PERF.md)."""
     check_backend(name)
     if name == "auto":
-        return "mujoco" if jax.default_backend() == "cpu" else "mjx"
+        if jax.default_backend() == "cpu":
+            return "mujoco"
+        return "mjx-warp" if flat and warp_installed() else "mjx"
     return name
+
+
+def auto_reason(backend: str) -> str:
+    """Why ``auto`` chose ``backend`` (a resolved name), for a run's first lines."""
+    if backend == "mujoco":
+        return "no accelerator found, so MuJoCo C on the CPU"
+    if backend == "mjx-warp":
+        return "an accelerator, Warp installed and a flat scene, so MJX's Warp implementation"
+    why = "Warp is not installed" if not warp_installed() else "the scene has heightfield terrain"
+    return f"an accelerator, so MJX's JAX implementation ({why})"
 
 
 @struct.dataclass
@@ -332,7 +355,7 @@ def make_physics(
     """The physics of a backend name (``auto`` resolved, see :func:`resolve_backend`);
     ``randomizer``: a :class:`quadteam.randomize.Randomizer` whose values ``step``
     may be given, or None."""
-    name = resolve_backend(backend)
+    name = resolve_backend(backend, flat=hfield_data is None)
     if name == "mjx-warp" and hfield_data is not None:
         # MuJoCo Warp holds one heightfield for every world (hfield_data has no
         # world axis), so the curriculum's per-environment terrain cannot be

@@ -11,6 +11,8 @@ MDP (commands, targets, rewards, terminations, observations, auto-reset) is
 
 from __future__ import annotations
 
+import dataclasses
+
 from typing import Any
 
 import jax
@@ -71,6 +73,8 @@ class TeamWorld:
             config.backend, self.mj_model, self._hfield_data, sc.n_substeps, self.randomizer
         )
         self.backend = self.physics.name
+        if config.backend != self.backend:  # auto, resolved: config.json says which ran
+            self.config = dataclasses.replace(config, backend=self.backend)
         self.terrain_origin = (
             sc.terrain_center[0] - 0.5 * sc.terrain_size[0],
             sc.terrain_center[1] - 0.5 * sc.terrain_size[1],

@@ -161,6 +161,33 @@ def test_backend_choice():
         quadteam.make_env("straight", backend="bullet")
 
 
+@pytest.mark.parametrize(
+    "platform, warp, flat, chosen",
+    [
+        ("cpu", True, True, "mujoco"),
+        ("gpu", True, True, "mjx-warp"),  # the faster on a GPU (PERF.md)
+        ("gpu", True, False, "mjx"),  # heightfield terrain: Warp keeps one for the batch
+        ("gpu", False, True, "mjx"),  # no warp-lang
+        ("tpu", False, False, "mjx"),
+    ],
+)
+def test_auto_on_each_platform(monkeypatch, platform, warp, flat, chosen):
+    monkeypatch.setattr(physics.jax, "default_backend", lambda: platform)
+    monkeypatch.setattr(physics, "warp_installed", lambda: warp)
+    assert physics.resolve_backend("auto", flat=flat) == chosen
+    assert physics.resolve_backend("mjx", flat=flat) == "mjx"  # a name given is kept
+    reason = physics.auto_reason(chosen)
+    assert ("MuJoCo C" in reason) == (chosen == "mujoco")
+    assert ("Warp implementation" in reason) == (chosen == "mjx-warp")
+
+
+def test_the_env_config_names_the_physics_auto_chose():
+    """config.json is written from env.config: it says which physics ran."""
+    env = quadteam.make_env("straight")  # auto, on this suite's CPU
+    assert env.backend == "mujoco" and env.config.backend == "mujoco"
+    assert env.config.flat and not quadteam.make_env("terrain").config.flat
+
+
 def test_an_mjx_model_is_refused_by_name_on_mujoco_c(rough_c):
     with pytest.raises(ValueError, match="backend='mjx'"):
         rough_c.env.model_at(jp.int32(0), jp.int32(0))

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from quadteam import physics, rundir
-from quadteam.evaluate import EvalConfig, _tag, evaluate, report
+from quadteam.evaluate import EvalConfig, _tag, eval_scenario, evaluate, report
 from train import restore_interrupts
 from train.flags import add_rollout_args  # noqa: F401 (its home before)
 from train.flags import evaluate_parser as build_parser
@@ -42,6 +42,12 @@ def rollout_fields(args) -> dict:
     }  # fmt: skip
 
 
+def _physics_of(run_dir, ec: EvalConfig) -> str:
+    """The physics the evaluation will run (``auto`` resolved for its scene)."""
+    cfg = eval_scenario(run_dir, ec)
+    return physics.resolve_backend(cfg.backend, flat=cfg.flat)
+
+
 def main(argv: list[str] | None = None) -> dict:
     args = build_parser().parse_args(argv)
     restore_interrupts()
@@ -54,7 +60,7 @@ def main(argv: list[str] | None = None) -> dict:
         rundir.say_output(args.run_dir, args.out, "eval", "eval")  # before any building
         print(f"evaluating {args.run_dir}: {ec.episodes} episodes "
               f"({'mean' if ec.deterministic else 'stochastic'} policy, "
-              f"{physics.resolve_backend(ec.backend)} physics; compiling first)...",
+              f"{_physics_of(args.run_dir, ec)} physics; compiling first)...",
               flush=True)  # fmt: skip
         summary = evaluate(args.run_dir, ec, video=not args.no_video, out_dir=args.out,
                            progress=not args.no_progress)  # fmt: skip

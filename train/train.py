@@ -337,11 +337,7 @@ def main(argv: list[str] | None = None) -> dict:
         or Path("runs") / f"{scenario}-{train_cfg.layout}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
     run_dir = Path(_before_training(distributed.broadcast_text, str(run_dir)))  # 0's clock
-    how = (
-        ", by auto: no accelerator found, so MuJoCo C on the CPU"
-        if auto and env.backend == "mujoco"
-        else ""
-    )
+    how = f", by auto: {physics.auto_reason(env.backend)}" if auto else ""
     _say(f"run directory: {run_dir} (physics: {env.backend}{how})", flush=True)
     if time_limit is not None:
         _say(f"time limit: {time_limit:.0f} s of training (compilation excluded)", flush=True)
@@ -375,9 +371,8 @@ def _resume(args) -> dict:
         notes = tuple(f"resume: {k} changes to {v!r}" for k, v in changed.items())
         notes += _ceiling_note(args.resume, old_cfg, train_cfg)
         if args.backend is not None:  # the physics may change on resume (sim-to-sim)
-            scenario_cfg = dataclasses.replace(
-                scenario_cfg, backend=physics.resolve_backend(args.backend)
-            )
+            physics.check_backend(args.backend)  # auto: resolved by the environment
+            scenario_cfg = dataclasses.replace(scenario_cfg, backend=args.backend)
         env = shared_env(scenario_cfg)
         # The evaluation the run was started with, unless --final-eval says otherwise.
         final_eval = _final_eval_episodes(
@@ -411,9 +406,11 @@ def _env_overrides(args, file_cfg: dict) -> tuple[dict, bool]:
     given = [b for b in (args.backend, env_overrides.pop("backend", None),
                          file_cfg.get("backend")) if b is not None]  # fmt: skip
     for b in given:  # each spelling is checked, the first one wins
-        physics.resolve_backend(b)
-    env_overrides["backend"] = physics.resolve_backend(given[0] if given else "auto")
-    return env_overrides, (given[0] if given else "auto") == "auto"
+        physics.check_backend(b)
+    # auto is resolved by the environment, which knows whether its scene is
+    # flat (physics.resolve_backend); its config.json names what ran.
+    env_overrides["backend"] = given[0] if given else "auto"
+    return env_overrides, env_overrides["backend"] == "auto"
 
 
 def _train_config(args, file_cfg: dict) -> TrainConfig:

@@ -12,7 +12,6 @@ MDP (commands, targets, rewards, terminations, observations, auto-reset) is
 from __future__ import annotations
 
 import dataclasses
-
 from typing import Any
 
 import jax

@@ -36,7 +36,14 @@ BACKS = {
     ),
     "terrain-scan-S0": "row 5b: the terrain recipe with a height scan (summaries; policy not kept)",
     "joystick-S0": "row 6: one policy for a joystick of speeds and turns (beyond the paper)",
-    "gpu-straight-H100": "row 0b: make train CONFIG=gpu (850 iterations, MJX) on one H100",
+    "gpu-warp-H100": (
+        "row 0b: make train CONFIG=gpu on one H100, MJX's Warp implementation "
+        "(auto's choice there), 710 of 850 iterations in its 315 s"
+    ),
+    "gpu-straight-H100": (
+        "row 0b: the same recipe on MJX's JAX implementation, 850 iterations "
+        "(summaries and curves; policy dropped)"
+    ),
     "recipe-robust-S0": "row 7: make train CONFIG=robust, randomized worlds (beyond the paper)",
     "anyteam-S0": "row 8: make train CONFIG=anyteam, one policy for teams of 3-8 robots",
     "seeds-straight.png": "lab log 2b: learning curves of the three straight seeds",

@@ -136,8 +136,9 @@ run_bench() {
   log "bench: exit $rc after $((SECONDS - t0)) s"
   # MJX's two implementations side by side at 4096 and 8192 environments
   # (env steps and the decentralized training iteration): the figures that
-  # would decide auto's choice on a GPU (mjx today).  Warp needs warp-lang,
-  # an optional extra.
+  # decide auto's choice on a GPU (mjx-warp where warp-lang is installed,
+  # 4.1x mjx's training iteration on one H100: PERF.md).  Warp needs
+  # warp-lang, an optional extra; without it the rows above ran on mjx.
   if "$py" -c "import warp" 2>/dev/null; then
     log "bench: mjx and mjx-warp at 4096 and 8192 into $out/gpu-impl.json"
     t0=$SECONDS

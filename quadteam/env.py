@@ -30,6 +30,7 @@ reward terms, events, observation) over the pure functions of
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import jax
@@ -349,6 +350,10 @@ def shared_env(config: ScenarioConfig) -> TeamEnv:
     evaluation's rollout (:func:`quadteam.evaluate.evaluate`).  A TeamEnv is
     not changed after it is built (``use_terrain`` only sets the model the
     video renders)."""
+    # Keyed on the physics that will run (auto resolved), so a run and its
+    # resume (config.json names the choice) share one environment.
+    backend = physics.resolve_backend(config.backend, flat=config.flat)
+    config = dataclasses.replace(config, backend=backend)
     env = _BUILT.pop(config, None) or TeamEnv(config)
     _BUILT[config] = env
     while len(_BUILT) > _BUILT_MAX:

@@ -593,6 +593,12 @@ def _rollout_program(env: TeamEnv, nets, normalize: bool, deterministic: bool, n
 
 def _rollout(env: TeamEnv, nets, normalize: bool, params, stats, ec: EvalConfig) -> dict:
     n, steps = ec.episodes, env.config.episode_length
+    max_batch = getattr(env.physics, "max_batch", None)
+    if max_batch is not None and n > max_batch:
+        raise ValueError(
+            f"episodes={n} is more than the {max_batch} environments the {env.backend} physics "
+            "has contact buffers for; evaluate fewer at a time or use backend mjx or mujoco"
+        )
     reset, run = _rollout_program(env, nets, normalize, ec.deterministic, n)
     keys = jax.random.split(jax.random.PRNGKey(ec.seed), n)
     level = jp.full(n, env.config.terrain.initial_level, jp.int32)

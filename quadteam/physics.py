@@ -20,8 +20,9 @@ functions, whichever backend ran.
   is :class:`PhysicsData`: the fields one step carries to the next, so an
   environment state stays a pure value (checkpoints, auto-reset and the
   jitted trainer work as under MJX).
-* ``auto``: ``mujoco`` where JAX's default platform is the CPU, ``mjx`` on an
-  accelerator.
+* ``auto``: ``mujoco`` where JAX's default platform is the CPU; on one GPU
+  ``mjx-warp`` where Warp is installed and the scene is flat, else ``mjx``
+  (:func:`resolve_backend`).
 
 Both backends read the sensors at the same moment: MuJoCo evaluates them in
 the forward pass at the start of a physics step, so after a control step
@@ -74,34 +75,52 @@ def check_backend(name: str) -> None:
 
 
 def warp_installed() -> bool:
-    """Whether NVIDIA Warp (``warp-lang``, the ``warp`` extra) can be imported;
-    not imported here."""
-    return importlib.util.find_spec("warp") is not None
+    """Whether NVIDIA Warp (``warp-lang``, the ``warp`` extra) imports here."""
+    if importlib.util.find_spec("warp") is None:
+        return False
+    try:
+        import warp  # noqa: F401
+    except ImportError:  # a broken install: auto keeps to the JAX implementation
+        return False
+    return True
 
 
 def resolve_backend(name: str, flat: bool = False) -> str:
     """``mjx``, ``mjx-warp`` or ``mujoco`` for a backend name.  ``auto`` is decided
-    by JAX's platform: ``mujoco`` on a CPU; on an accelerator ``mjx-warp`` where
-    Warp is installed and the scene is ``flat`` (MuJoCo Warp keeps one
-    heightfield for the batch, see :func:`make_physics`), else ``mjx``.  The
-    Warp implementation trained 4.1 times as fast as the JAX one at 4096
-    environments on one H100 (PERF.md)."""
+    by JAX's platform: ``mujoco`` on a CPU; on one GPU ``mjx-warp`` where Warp
+    is installed and the scene is ``flat`` (MuJoCo Warp keeps one heightfield
+    for the batch, see :func:`make_physics`, and its contact buffers for one
+    device's batch), else ``mjx``.  The Warp implementation trained 4.1 times
+    as fast as the JAX one at 4096 environments on one H100 (PERF.md)."""
     check_backend(name)
     if name == "auto":
         if jax.default_backend() == "cpu":
             return "mujoco"
-        return "mjx-warp" if flat and warp_installed() else "mjx"
+        return "mjx-warp" if _warp_fits(flat) is None else "mjx"
     return name
 
 
-def auto_reason(backend: str) -> str:
+def _warp_fits(flat: bool) -> str | None:
+    """Why ``auto`` keeps to MJX's JAX implementation off a CPU, or None where
+    the Warp implementation can run."""
+    if jax.default_backend() != "gpu":
+        return f"Warp runs on NVIDIA GPUs, not {jax.default_backend()}"
+    if jax.device_count() > 1:
+        return f"{jax.device_count()} devices: Warp's contact buffers hold one device's batch"
+    if not flat:
+        return "the scene has heightfield terrain"
+    if not warp_installed():
+        return "Warp is not installed"
+    return None
+
+
+def auto_reason(backend: str, flat: bool = True) -> str:
     """Why ``auto`` chose ``backend`` (a resolved name), for a run's first lines."""
     if backend == "mujoco":
         return "no accelerator found, so MuJoCo C on the CPU"
     if backend == "mjx-warp":
-        return "an accelerator, Warp installed and a flat scene, so MJX's Warp implementation"
-    why = "Warp is not installed" if not warp_installed() else "the scene has heightfield terrain"
-    return f"an accelerator, so MJX's JAX implementation ({why})"
+        return "one GPU, Warp installed and a flat scene, so MJX's Warp implementation"
+    return f"an accelerator, so MJX's JAX implementation ({_warp_fits(flat)})"
 
 
 @struct.dataclass

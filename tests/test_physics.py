@@ -9,6 +9,8 @@ tolerances are what 50 steps of this gait keep, with about a factor of two
 of margin over what was measured when they were set.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jp
 import numpy as np
@@ -162,23 +164,23 @@ def test_backend_choice():
 
 
 @pytest.mark.parametrize(
-    "platform, warp, flat, chosen",
+    "platform, devices, warp, flat, chosen, why",
     [
-        ("cpu", True, True, "mujoco"),
-        ("gpu", True, True, "mjx-warp"),  # the faster on a GPU (PERF.md)
-        ("gpu", True, False, "mjx"),  # heightfield terrain: Warp keeps one for the batch
-        ("gpu", False, True, "mjx"),  # no warp-lang
-        ("tpu", False, False, "mjx"),
+        ("cpu", 1, True, True, "mujoco", "MuJoCo C"),
+        ("gpu", 1, True, True, "mjx-warp", "Warp implementation"),  # the faster (PERF.md)
+        ("gpu", 1, True, False, "mjx", "heightfield"),  # Warp keeps one for the batch
+        ("gpu", 1, False, True, "mjx", "not installed"),
+        ("gpu", 2, True, True, "mjx", "2 devices"),  # its buffers hold one device's batch
+        ("tpu", 1, True, True, "mjx", "not tpu"),
     ],
 )
-def test_auto_on_each_platform(monkeypatch, platform, warp, flat, chosen):
+def test_auto_on_each_platform(monkeypatch, platform, devices, warp, flat, chosen, why):
     monkeypatch.setattr(physics.jax, "default_backend", lambda: platform)
+    monkeypatch.setattr(physics.jax, "device_count", lambda: devices)
     monkeypatch.setattr(physics, "warp_installed", lambda: warp)
     assert physics.resolve_backend("auto", flat=flat) == chosen
     assert physics.resolve_backend("mjx", flat=flat) == "mjx"  # a name given is kept
-    reason = physics.auto_reason(chosen)
-    assert ("MuJoCo C" in reason) == (chosen == "mujoco")
-    assert ("Warp implementation" in reason) == (chosen == "mjx-warp")
+    assert why in physics.auto_reason(chosen, flat)
 
 
 def test_the_env_config_names_the_physics_auto_chose():
@@ -186,6 +188,12 @@ def test_the_env_config_names_the_physics_auto_chose():
     env = quadteam.make_env("straight")  # auto, on this suite's CPU
     assert env.backend == "mujoco" and env.config.backend == "mujoco"
     assert env.config.flat and not quadteam.make_env("terrain").config.flat
+    # A run (auto) and its resume (config.json: the choice) share one environment.
+    auto_cfg = quadteam.load_scenario("straight", episode_length=7)
+    resolved = dataclasses.replace(auto_cfg, backend="mujoco")
+    from quadteam.env import shared_env
+
+    assert shared_env(auto_cfg) is shared_env(resolved)
 
 
 def test_an_mjx_model_is_refused_by_name_on_mujoco_c(rough_c):

@@ -91,7 +91,8 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--backend", choices=BACKENDS, default=None,
         help="physics: mjx, mjx-warp (MJX through Warp, flat scenarios), mujoco (MuJoCo C on "
-        "every core) or auto (mujoco on a CPU, mjx on an accelerator; the default)",
+        "every core) or auto (the default: mujoco on a CPU; on one GPU mjx-warp where Warp is "
+        "installed and the scene is flat, else mjx)",
     )  # fmt: skip
     p.add_argument("--hidden", default=None, help="network widths, e.g. 128,256,256")
     p.add_argument(

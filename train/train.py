@@ -337,7 +337,7 @@ def main(argv: list[str] | None = None) -> dict:
         or Path("runs") / f"{scenario}-{train_cfg.layout}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
     run_dir = Path(_before_training(distributed.broadcast_text, str(run_dir)))  # 0's clock
-    how = f", by auto: {physics.auto_reason(env.backend)}" if auto else ""
+    how = f", by auto: {physics.auto_reason(env.backend, env.config.flat)}" if auto else ""
     _say(f"run directory: {run_dir} (physics: {env.backend}{how})", flush=True)
     if time_limit is not None:
         _say(f"time limit: {time_limit:.0f} s of training (compilation excluded)", flush=True)
@@ -390,8 +390,9 @@ def _resume(args) -> dict:
 
 def _env_overrides(args, file_cfg: dict) -> tuple[dict, bool]:
     """The scenario's overrides: the config file's ``[env]``, then ``--env`` and
-    ``--payload-mass``; ``backend`` resolved (config.json says which physics
-    trained the run); and whether the physics was left to ``auto``."""
+    ``--payload-mass``; ``backend`` as given (``auto`` is resolved by the
+    environment, and config.json says which physics trained the run); and
+    whether the physics was left to ``auto``."""
     env_overrides = dict(file_cfg.get("env", {}))
     for item in args.env:
         if "=" not in item:

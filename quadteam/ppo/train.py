@@ -128,7 +128,8 @@ def _check_batch_fits(env: Any, num_envs: int, num_devices: int) -> None:
     if num_envs > max_batch:
         raise ValueError(
             f"num_envs={num_envs} is more than the {max_batch} environments the "
-            f"{env.backend} physics has contact buffers for (quadteam.physics.WARP_MAX_ENVS)"
+            f"{env.backend} physics has contact buffers for (quadteam.physics.WARP_MAX_ENVS); "
+            "use backend mjx for a larger batch"
         )
     if num_devices > 1:
         raise ValueError(

@@ -189,3 +189,19 @@ def test_a_mass_inside_the_randomized_training_range_is_no_note():
     assert outside_training({**summary, "payload_mass": 40.0}, trained) == [
         "payload 40 kg is outside the trained 5-30 kg"
     ]
+
+
+def test_more_episodes_than_warps_contact_buffers_are_refused_before_any_rollout():
+    """MuJoCo Warp sizes its contact buffers for a batch up front (the physics'
+    max_batch); an evaluation of more episodes is one clear error, not an
+    overflow inside the rollout."""
+    from types import SimpleNamespace
+
+    from quadteam import evaluate
+
+    env = SimpleNamespace(
+        physics=SimpleNamespace(max_batch=4), backend="mjx-warp",
+        config=SimpleNamespace(episode_length=10),
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="episodes=8 is more than the 4 environments"):
+        evaluate._rollout(env, None, False, None, None, EvalConfig(episodes=8))

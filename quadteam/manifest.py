@@ -35,7 +35,14 @@ BACKS = {
         "ext-2300/: 760 more iterations at zScale 0.5 (lab log 27)"
     ),
     "terrain-scan-S0": "row 5b: the terrain recipe with a height scan (summaries; policy not kept)",
-    "joystick-S0": "row 6: one policy for a joystick of speeds and turns (beyond the paper)",
+    "joystick-S0": (
+        "row 6: make train CONFIG=joystick on the CPU, one policy for a joystick "
+        "(summaries and curves; policy dropped)"
+    ),
+    "joystick-gpu-H100": (
+        "row 6: make train CONFIG=gpu-joystick on one H100 (command frame, r_aa 0.05), "
+        "then 883 iterations more; stage1/: the first run's config, metrics, turns"
+    ),
     "gpu-warp-H100": (
         "row 0b: make train CONFIG=gpu on one H100, MJX's Warp implementation "
         "(auto's choice there), 710 of 850 iterations in its 315 s"

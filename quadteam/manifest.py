@@ -29,10 +29,13 @@ BACKS = {
     "recipe-curve-S0": "row 3: make train CONFIG=curve, one run from recipe-S0's policy (Fig. 5)",
     "fig8-polished": "row 4: decentralized against centralized (Fig. 8)",
     "terrain-finetuned-long-resumed": "row 5: rough terrain (Fig. 6); also the world test",
-    "terrain-unseen-S0": "lab log 21: the terrain recipe's first run (summaries; policy dropped)",
+    "terrain-unseen-S0": (
+        "lab log 21: the terrain recipe's first run (summaries and curves; "
+        "policy and metrics dropped)"
+    ),
     "terrain-unseen-S1": (
         "row 5b: make train CONFIG=terrain (std reset to 0.3); unseen terrain; "
-        "ext-2300/: 760 more iterations at zScale 0.5 (lab log 27)"
+        "ext-2300/: 760 more iterations at zScale 0.5 (lab log 27); policy dropped"
     ),
     "terrain-scan-S0": "row 5b: the terrain recipe with a height scan (summaries; policy not kept)",
     "joystick-S0": (
@@ -52,6 +55,9 @@ BACKS = {
         "(summaries and curves; policy dropped)"
     ),
     "recipe-robust-S0": "row 7: make train CONFIG=robust, randomized worlds (beyond the paper)",
+    "curve-robust-S0": (
+        "row 7: make train CONFIG=curve-robust, the curve in randomized worlds (lab log 44)"
+    ),
     "anyteam-S0": "row 8: make train CONFIG=anyteam, one policy for teams of 3-8 robots",
     "seeds-straight.png": "lab log 2b: learning curves of the three straight seeds",
     "headlines.toml": "make results: the evaluations it makes again and checks",

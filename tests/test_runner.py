@@ -215,6 +215,14 @@ def test_fine_tuning_starts_from_the_given_policy(runs_c, tmp_path):
     with np.load(by_file / "policy.npz") as f:
         np.testing.assert_allclose(np.exp(f["policy/['log_std']"]), 0.25, rtol=1e-5)
     assert json.loads((by_file / runner.INIT_FILE).read_text())["reset_std"] == 0.25
+    # --init-std keep: the loaded std stays, whatever the file says.
+    kept = tmp_path / "kept"
+    train_cli.main([*args, "--config", str(cfg_file), "--init-from", str(whole / "policy.npz"),
+                    "--init-std", "keep", "--run-dir", str(kept)])  # fmt: skip
+    with np.load(kept / "policy.npz") as f, np.load(whole / "policy.npz") as src:
+        key = "policy/['log_std']"
+        np.testing.assert_allclose(f[key], src[key], atol=1e-6)  # moved by 1e-12 a step
+    assert json.loads((kept / runner.INIT_FILE).read_text())["reset_std"] is None
 
 
 def test_fine_tuning_refusals_are_named(runs_c, tmp_path):
@@ -243,6 +251,8 @@ def test_fine_tuning_refusals_are_named(runs_c, tmp_path):
     with pytest.raises(SystemExit, match="init_std"):
         train_cli.main([*args, "--init-from", str(whole), "--init-std", "nan",
                         "--run-dir", str(tmp_path / "c")])  # fmt: skip
+    with pytest.raises(SystemExit, match="give --init-from"):
+        train_cli.main([*args, "--init-std", "keep", "--run-dir", str(tmp_path / "f")])
 
 
 def test_bad_command_line_values_are_named(tmp_path):

@@ -20,6 +20,18 @@ from pathlib import Path
 from quadteam.choices import BACKENDS, EVAL_JOINT_NOISE, LAYOUTS, parse_bool, scenario_names
 from quadteam.train_config import TrainConfig
 
+KEEP_STD = "keep"  # --init-std keep: a warm start keeps its loaded policy's std
+
+
+def _std_or_keep(text: str) -> float | str:
+    """``--init-std``: a number, or ``keep`` (a warm start keeps its loaded std)."""
+    if text == KEEP_STD:
+        return KEEP_STD
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is neither a number nor '{KEEP_STD}'") from None
+
 
 def _description(cli: str) -> str:
     """The first line of ``train/<cli>.py``'s docstring, read without importing it."""
@@ -96,10 +108,11 @@ def train_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     p.add_argument("--hidden", default=None, help="network widths, e.g. 128,256,256")
     p.add_argument(
-        "--init-std", type=float, default=None,
+        "--init-std", type=_std_or_keep, default=None, metavar="STD|keep",
         help="initial standard deviation of the Gaussian policy (NetworkConfig.init_std); "
         "with --init-from, the loaded policy's std is reset to it (so is a config file's "
-        "[network] init_std)",
+        "[network] init_std); 'keep': the loaded policy keeps its own, whatever the config "
+        "file says",
     )  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(

@@ -40,6 +40,7 @@ from quadteam.ppo import runner
 from quadteam.ppo.checkpoint import CheckpointError
 from quadteam.ppo.train import RESUMABLE, TrainConfig
 from train import restore_interrupts
+from train.flags import KEEP_STD
 from train.flags import train_parser as build_parser
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
@@ -428,14 +429,21 @@ def _train_config(args, file_cfg: dict) -> TrainConfig:
         net["hidden"] = _hidden(args.hidden)
     if "hidden" in net:
         net["hidden"] = tuple(net["hidden"])
-    if args.init_std is not None:
+    if args.init_std == KEEP_STD:
+        if not (args.init_from or file_cfg.get("init_from")):
+            raise ValueError("--init-std keep keeps a warm start's loaded std: give --init-from")
+        net.pop("init_std", None)  # the loaded policy's std, not the config file's
+    elif args.init_std is not None:
         net["init_std"] = args.init_std
     return TrainConfig(**fields, network=NetworkConfig(**net))
 
 
 def _reset_std(args, file_cfg: dict) -> float | None:
     """The std a warm start's loaded policy is reset to: ``--init-std``, else the
-    config file's ``[network] init_std`` (None: the loaded policy keeps its own)."""
+    config file's ``[network] init_std`` (None: the loaded policy keeps its own, as
+    ``--init-std keep`` asks whatever the file says)."""
+    if args.init_std == KEEP_STD:
+        return None
     if args.init_std is not None:
         return args.init_std
     return file_cfg.get("network", {}).get("init_std")

@@ -37,7 +37,10 @@ BACKS = {
         "row 5b: make train CONFIG=terrain (std reset to 0.3); unseen terrain; "
         "ext-2300/: 760 more iterations at zScale 0.5 (lab log 27); policy dropped"
     ),
-    "terrain-scan-S0": "row 5b: the terrain recipe with a height scan (summaries; policy not kept)",
+    "terrain-scan-S0": (
+        "row 5b: the terrain recipe with a height scan (summaries and curves; "
+        "policy and metrics not kept)"
+    ),
     "joystick-S0": (
         "row 6: make train CONFIG=joystick on the CPU, one policy for a joystick "
         "(summaries and curves; policy dropped)"

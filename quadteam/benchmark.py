@@ -131,7 +131,8 @@ def measure_physics(env: TeamEnv, batch: int, steps: int, repeats: int = 2) -> d
     n_sub = env.config.scene.n_substeps
     model = env.model_at(jp.int32(0), jp.int32(0))
     state = _reset_batch(env, batch)
-    data = state.data
+    level = jp.zeros(batch, jp.int32)
+    data = jax.vmap(env.physics.place_terrain)(state.data, level, level)
 
     step_batch = jax.vmap(lambda d: mjx.step(model, d))
 

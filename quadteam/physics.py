@@ -88,9 +88,10 @@ def warp_installed() -> bool:
 def resolve_backend(name: str, flat: bool = False) -> str:
     """``mjx``, ``mjx-warp`` or ``mujoco`` for a backend name.  ``auto`` is decided
     by JAX's platform: ``mujoco`` on a CPU; on one GPU ``mjx-warp`` where Warp
-    is installed and the scene is ``flat`` (MuJoCo Warp keeps one heightfield
-    for the batch, see :func:`make_physics`, and its contact buffers for one
-    device's batch), else ``mjx``.  The Warp implementation trained 4.1 times
+    is installed and the scene is ``flat`` (on terrain Warp runs from an atlas
+    of every terrain, see :class:`MjxPhysics`, not yet timed against the JAX
+    implementation; its contact buffers hold one device's batch), else
+    ``mjx``.  The Warp implementation trained 4.1 times
     as fast as the JAX one at 4096 environments on one H100 (PERF.md)."""
     check_backend(name)
     if name == "auto":
@@ -158,16 +159,55 @@ def check_warp() -> None:
         ) from None
 
 
+def atlas_tiles(count: int) -> tuple[int, int]:
+    """``(nx, ny)``: the most nearly square grid of at least ``count`` tiles."""
+    nx = int(np.ceil(np.sqrt(count)))
+    return nx, int(np.ceil(count / nx))
+
+
+def _fill_atlas(mj_model: mujoco.MjModel, hfield_data: np.ndarray, count: int) -> None:
+    """Writes the bank ``hfield_data [L, V, nrow * ncol]`` into ``mj_model``'s one
+    heightfield, an atlas of ``atlas_tiles(L * V)`` tiles, terrain ``l * V + v``
+    at tile ``l * V + v`` (row-major); unused tiles stay flat."""
+    levels, variants, n = hfield_data.shape
+    nx, ny = atlas_tiles(levels * variants)
+    arow, acol = int(mj_model.hfield_nrow[0]), int(mj_model.hfield_ncol[0])
+    nrow, ncol = arow // ny, acol // nx
+    if mj_model.nhfield != 1 or nrow * ncol != n or nrow * ny != arow or ncol * nx != acol:
+        raise ValueError(
+            f"the Warp terrain needs one heightfield of {nx} x {ny} tiles of {n} points, "
+            f"the model has {mj_model.nhfield} of {arow} x {acol}"
+        )
+    if count != levels * variants:
+        raise ValueError(f"{count} tile positions for {levels * variants} terrains")
+    atlas = np.zeros((ny, nrow, nx, ncol), np.float32)
+    tiles = hfield_data.reshape(levels * variants, nrow, ncol)
+    for k in range(levels * variants):
+        atlas[k // nx, :, k % nx, :] = tiles[k]
+    mj_model.hfield_data[:] = atlas.reshape(-1)
+
+
 class MjxPhysics:
     """MJX: a ``lax.scan`` of ``mjx.step`` inside the jitted env step.
 
     ``impl="warp"``: MJX's Warp implementation (backend ``mjx-warp``), the
-    same contract; ``max_envs`` sizes its shared contact buffers.
+    same contract; ``max_envs`` sizes its shared contact buffers.  MuJoCo
+    Warp holds one ``hfield_data`` for every world (and MJX keeps
+    ``geom_dataid`` static), so on terrain the model's heightfield is an
+    atlas of every ``(level, variant)`` side by side
+    (:func:`quadteam.scene.build_model`'s ``tiles``), filled from
+    ``hfield_data`` here; each environment's step places the terrain geom
+    (:meth:`place_terrain`) so that its own tile lies where the single
+    terrain of MuJoCo C and the JAX implementation does.  The geom belongs
+    to the world body, whose geoms Warp positions once, in ``make_data``,
+    and never again: its ``geom_xpos`` in each world's data is where that
+    world's ground is.
     """
 
     def __init__(
         self, mj_model: mujoco.MjModel, hfield_data: jax.Array | None, n_substeps: int,
         randomizer=None, impl: str = "jax", max_envs: int = WARP_MAX_ENVS,
+        terrain: tuple | None = None,
     ):  # fmt: skip
         if impl == "warp":
             check_warp()
@@ -176,8 +216,16 @@ class MjxPhysics:
         self._mj_model = mj_model
         self._max_envs = max_envs
         self.max_batch = max_envs if impl == "warp" else None  # None: any batch
-        self.mjx_model = mjx.put_model(mj_model, impl=impl)
         self._hfield_data = hfield_data  # [L, V, nrow * ncol] or None (a plane)
+        # Warp on terrain: (the terrain geom, its position for each tile
+        # [L * V, 3], variants); ``terrain`` = (geom, tile positions).
+        self._atlas = None
+        if impl == "warp" and hfield_data is not None:
+            geom, tile_pos = terrain
+            _fill_atlas(mj_model, np.asarray(hfield_data), len(tile_pos))
+            self._atlas = (geom, jp.asarray(tile_pos, jp.float32), np.shape(hfield_data)[1])
+            self._hfield_data = None
+        self.mjx_model = mjx.put_model(mj_model, impl=impl)
         self.n_substeps = n_substeps
         self._randomizer = randomizer  # quadteam.randomize.Randomizer or None
 
@@ -190,14 +238,27 @@ class MjxPhysics:
         )  # fmt: skip
 
     def model_at(self, level: jax.Array, variant: jax.Array) -> mjx.Model:
+        """The model of terrain ``(level, variant)`` (on Warp's atlas, every
+        terrain's: the data places it, :meth:`place_terrain`)."""
         if self._hfield_data is None:
             return self.mjx_model
         return self.mjx_model.replace(hfield_data=self._hfield_data[level, variant])
+
+    def place_terrain(self, data: mjx.Data, level: jax.Array, variant: jax.Array) -> mjx.Data:
+        """``data`` with terrain ``(level, variant)`` under the team: on Warp's
+        atlas, the terrain geom moved so that its tile lies where the single
+        terrain does; otherwise ``data`` itself."""
+        if self._atlas is None:
+            return data
+        geom, tile_pos, num_variants = self._atlas
+        pos = tile_pos[level * num_variants + variant]
+        return data.replace(geom_xpos=data.geom_xpos.at[geom].set(pos))
 
     def step(self, data: mjx.Data, level: jax.Array, variant: jax.Array, params=None) -> mjx.Data:
         """``params``: this environment's randomized model values (see
         :mod:`quadteam.randomize`), or None for the nominal model."""
         model = self.model_at(level, variant)
+        data = self.place_terrain(data, level, variant)
         if params is not None:
             model = self._randomizer.apply_mjx(model, params)
 
@@ -369,22 +430,29 @@ class MujocoPhysics:
 
 
 def make_physics(
-    backend: str, mj_model: mujoco.MjModel, hfield_data, n_substeps: int, randomizer=None
-) -> MjxPhysics | MujocoPhysics:
+    backend: str, mj_model: mujoco.MjModel, hfield_data, n_substeps: int, randomizer=None,
+    bank_model=None,
+) -> MjxPhysics | MujocoPhysics:  # fmt: skip
     """The physics of a backend name (``auto`` resolved, see :func:`resolve_backend`);
     ``randomizer``: a :class:`quadteam.randomize.Randomizer` whose values ``step``
-    may be given, or None."""
+    may be given, or None.  ``bank_model(tiles)``: the same scene with its
+    heightfield an atlas of ``tiles = (nx, ny)`` terrains, and each tile's
+    centre from the atlas's (metres, x and y), which ``mjx-warp`` needs on
+    terrain (see :class:`MjxPhysics`)."""
     name = resolve_backend(backend, flat=hfield_data is None)
     if name == "mjx-warp" and hfield_data is not None:
-        # MuJoCo Warp holds one heightfield for every world (hfield_data has no
-        # world axis), so the curriculum's per-environment terrain cannot be
-        # given to it; a world's own terrain would need one hfield asset per
-        # terrain and a per-world geom_dataid.
-        raise ValueError(
-            "backend mjx-warp runs flat scenarios only (straight, curve, joystick, robust): "
-            "MuJoCo Warp keeps one heightfield for the whole batch, and the terrain "
-            "curriculum gives each environment its own; use backend mjx or mujoco"
+        if bank_model is None:
+            raise ValueError("backend mjx-warp on terrain needs the scene with its terrain atlas")
+        levels, variants = np.shape(hfield_data)[:2]
+        atlas_model, tile_offsets = bank_model(atlas_tiles(levels * variants))
+        geom = int(mj_model.geom("terrain").id)
+        tile_pos = np.asarray(mj_model.geom_pos[geom]) - np.asarray(
+            [[dx, dy, 0.0] for dx, dy in tile_offsets[: levels * variants]]
         )
+        return MjxPhysics(
+            atlas_model, np.asarray(hfield_data), n_substeps, randomizer=randomizer,
+            impl="warp", terrain=(geom, tile_pos),
+        )  # fmt: skip
     if name in ("mjx", "mjx-warp"):
         hfield = None if hfield_data is None else jp.asarray(hfield_data)
         impl = "jax" if name == "mjx" else "warp"

@@ -280,13 +280,23 @@ class SceneIndex:
     hfield: int  # -1 where the terrain is a plane
 
 
-def build_spec(cfg: SceneConfig, flat: bool = False) -> mujoco.MjSpec:
+def build_spec(
+    cfg: SceneConfig, flat: bool = False, tiles: tuple[int, int] = (1, 1)
+) -> mujoco.MjSpec:
     """The team scene as an editable MjSpec (robots, payload, terrain).
 
     The terrain is a heightfield, or with ``flat`` a plane at z = 0: the same
     ground for a scenario that never leaves level 0 of a flat curriculum, at
     a fraction of MJX's collision and solver cost (a sphere or capsule on a
     heightfield gets up to four contact slots, on a plane one or two).
+
+    ``tiles = (nx, ny)``: a heightfield of nx x ny terrains side by side at
+    the same spacing (:func:`atlas_shape`; tile ``k``'s centre at
+    :func:`tile_offset`), for MuJoCo Warp, which holds one ``hfield_data``
+    for every world: a world stands on its own terrain by moving the terrain
+    geom (``geom_pos``, which Warp batches per world) so that its tile lies
+    where the single terrain would.  Bodies, joints, geoms and sensors, and so
+    every address, are the same for any ``tiles``.
     """
     spec = mujoco.MjSpec()
     spec.modelname = f"quadteam_{cfg.num_agents}"
@@ -302,7 +312,7 @@ def build_spec(cfg: SceneConfig, flat: bool = False) -> mujoco.MjSpec:
     ref_payload = restitution_solref(cfg.restitution_payload, cfg.contact_frequency)
     friction = [cfg.friction, 0.005, 0.0001]
 
-    _add_terrain(spec, cfg, ref_terrain, friction, flat)
+    _add_terrain(spec, cfg, ref_terrain, friction, flat, tiles)
     spec.worldbody.add_light(
         pos=[0, 0, 6], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
     )
@@ -367,12 +377,17 @@ def _add_view(spec: mujoco.MjSpec) -> None:
                              diffuse=[0.6, 0.6, 0.6])  # fmt: skip
 
 
-def _add_terrain(spec: mujoco.MjSpec, cfg: SceneConfig, solref, friction, flat: bool) -> None:
+def _add_terrain(
+    spec: mujoco.MjSpec, cfg: SceneConfig, solref, friction, flat: bool, tiles=(1, 1)
+) -> None:
     sx, sy = 0.5 * cfg.terrain_size[0], 0.5 * cfg.terrain_size[1]
     if flat:
         shape = {"type": mujoco.mjtGeom.mjGEOM_PLANE, "size": [sx, sy, 0.1]}
     else:
-        nrow, ncol = cfg.grid_shape
+        nrow, ncol = atlas_shape(cfg, tiles)
+        if tuple(tiles) != (1, 1):
+            sx = 0.5 * (ncol - 1) * cfg.terrain_resolution
+            sy = 0.5 * (nrow - 1) * cfg.terrain_resolution
         spec.add_hfield(
             name="terrain",
             size=[sx, sy, cfg.terrain_max_height, 0.1],
@@ -393,10 +408,33 @@ def _add_terrain(spec: mujoco.MjSpec, cfg: SceneConfig, solref, friction, flat: 
     )
 
 
-def build_model(cfg: SceneConfig, flat: bool = False) -> tuple[mujoco.MjModel, SceneIndex]:
-    """Compiles the scene (``flat``: see :func:`build_spec`); returns model and addresses."""
-    model = build_spec(cfg, flat).compile()
+def build_model(
+    cfg: SceneConfig, flat: bool = False, tiles: tuple[int, int] = (1, 1)
+) -> tuple[mujoco.MjModel, SceneIndex]:
+    """Compiles the scene (``flat`` and ``tiles``: see :func:`build_spec`);
+    returns model and addresses."""
+    model = build_spec(cfg, flat, tiles).compile()
     return model, scene_index(model, cfg.num_agents)
+
+
+def atlas_shape(cfg: SceneConfig, tiles: tuple[int, int]) -> tuple[int, int]:
+    """``(nrow, ncol)`` of a heightfield holding ``tiles = (nx, ny)`` terrains
+    side by side, each ``cfg.grid_shape`` at the same spacing."""
+    nrow, ncol = cfg.grid_shape
+    return tiles[1] * nrow, tiles[0] * ncol
+
+
+def tile_offset(cfg: SceneConfig, tiles: tuple[int, int], k: int) -> tuple[float, float]:
+    """Where the centre of tile ``k`` (row-major over ``tiles = (nx, ny)``) lies
+    from the centre of the heightfield that holds them (metres, x and y)."""
+    nrow, ncol = cfg.grid_shape
+    arow, acol = atlas_shape(cfg, tiles)
+    i, j = k % tiles[0], k // tiles[0]  # column block, row block
+    res = cfg.terrain_resolution
+    return (
+        (i * ncol + 0.5 * (ncol - 1)) * res - 0.5 * (acol - 1) * res,
+        (j * nrow + 0.5 * (nrow - 1)) * res - 0.5 * (arow - 1) * res,
+    )
 
 
 def scene_index(model: mujoco.MjModel, num_agents: int) -> SceneIndex:

@@ -69,8 +69,12 @@ class TeamWorld:
             else None
         )
         self.physics = physics.make_physics(
-            config.backend, self.mj_model, self._hfield_data, sc.n_substeps, self.randomizer
-        )
+            config.backend, self.mj_model, self._hfield_data, sc.n_substeps, self.randomizer,
+            bank_model=lambda tiles: (
+                scene.build_model(sc, tiles=tiles)[0],
+                [scene.tile_offset(sc, tiles, k) for k in range(tiles[0] * tiles[1])],
+            ),
+        )  # fmt: skip
         self.backend = self.physics.name
         if config.backend != self.backend:  # auto, resolved: config.json says which ran
             self.config = dataclasses.replace(config, backend=self.backend)

@@ -146,10 +146,20 @@ def test_mjx_warp_trains_two_iterations(flat_warp):
     assert np.all(np.isfinite(np.asarray(fresh.obs)))
 
 
-def test_mjx_warp_refuses_a_terrain_of_its_own_per_environment():
+@pytest.mark.slow
+def test_mjx_warp_agrees_with_mujoco_c_on_rough_levels(rough_c):
+    """Each environment on its own terrain under Warp, which holds one
+    ``hfield_data`` for the whole batch: every terrain is a heightfield asset
+    and each world's ``geom_dataid`` picks its own.  (Swapping ``hfield_data``
+    per environment, as the JAX implementation is given it, left environments
+    1-2 standing on environment 0's ground: 0.06 m off.)"""
     pytest.importorskip("warp", reason="backend mjx-warp needs warp-lang (the warp extra)")
-    with pytest.raises(ValueError, match="flat scenarios only"):
-        quadteam.make_env("terrain", zscale_max=0.1, backend="mjx-warp")
+    rough_warp = Compiled(quadteam.make_env("terrain", zscale_max=0.1, backend="mjx-warp"))
+    assert rough_warp.env.backend == "mjx-warp"
+    m = rough_warp.env.physics._mj_model  # 3 levels x 2 variants: an atlas of 3 x 2 tiles
+    assert (m.nhfield, m.hfield_nrow[0], m.hfield_ncol[0]) == (1, 2 * 121, 3 * 161)
+    levels = jp.arange(3)
+    _assert_agree(_trace(rough_warp, levels), _trace(rough_c, levels))
 
 
 def test_backend_choice():

@@ -80,6 +80,46 @@ def test_height_at_matches_mujoco_heightfield_surface():
     np.testing.assert_allclose(ours, hits, atol=1e-5)
 
 
+def test_each_tile_of_the_warp_atlas_lies_where_the_single_terrain_does():
+    """MuJoCo Warp's terrain (quadteam/physics.py): every (level, variant) is a
+    tile of one heightfield, and a world moves the terrain geom to its tile's
+    position.  There the ground under any point must be that terrain's as the
+    single heightfield of MuJoCo C has it, here cast by rays on MuJoCo C."""
+    from quadteam import physics
+
+    cfg = scene.SceneConfig(terrain_size=(3.0, 2.0), terrain_center=(0.5, -0.5))
+    levels, variants = 2, 3
+    rng = np.random.default_rng(0)
+    bank = rng.uniform(0.0, 0.5, (levels, variants, np.prod(cfg.grid_shape)))
+    tiles = physics.atlas_tiles(levels * variants)
+    assert tiles == (3, 2)
+    atlas, index = scene.build_model(cfg, tiles=tiles)
+    physics._fill_atlas(atlas, bank, levels * variants)
+    single, _ = scene.build_model(cfg)
+    geom = index.terrain_geom
+    geomgroup = np.zeros(6, np.uint8)
+    geomgroup[0] = 1  # the terrain only
+    xy = rng.uniform([-0.9, -1.4], [1.9, 0.4], size=(40, 2))  # inside the terrain
+
+    def ground(model):
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        geomid = np.zeros(1, np.int32)
+        out = [5.0 - mujoco.mj_ray(model, data, [x, y, 5.0], [0, 0, -1], geomgroup, 1, -1, geomid)
+               for x, y in xy]  # fmt: skip
+        assert geomid[0] == geom
+        return np.array(out)
+
+    for k in range(levels * variants):
+        dx, dy = scene.tile_offset(cfg, tiles, k)
+        atlas.geom_pos[geom] = single.geom_pos[geom] - [dx, dy, 0.0]
+        single.hfield_data[:] = bank.reshape(levels * variants, -1)[k]
+        np.testing.assert_allclose(ground(atlas), ground(single), atol=1e-5, err_msg=f"tile {k}")
+        assert np.ptp(ground(single)) > 0.1  # not vacuous: rough ground
+    with pytest.raises(ValueError, match="one heightfield of 3 x 2 tiles"):
+        physics._fill_atlas(single, bank, levels * variants)
+
+
 def test_height_at_is_jittable_and_batched():
     heights = jp.asarray(np.random.default_rng(1).uniform(size=(5, 7)), jp.float32)
     pts = jp.asarray(np.random.default_rng(2).uniform(0, 0.4, size=(3, 4, 2)), jp.float32)

@@ -102,7 +102,7 @@ def train_parser() -> argparse.ArgumentParser:
                    "terrain.variants=100, weights.yaw_align=0.1); repeatable")  # fmt: skip
     p.add_argument(
         "--backend", choices=BACKENDS, default=None,
-        help="physics: mjx, mjx-warp (MJX through Warp, flat scenarios), mujoco (MuJoCo C on "
+        help="physics: mjx, mjx-warp (MJX through Warp), mujoco (MuJoCo C on "
         "every core) or auto (the default: mujoco on a CPU; on one GPU mjx-warp where Warp is "
         "installed and the scene is flat, else mjx)",
     )  # fmt: skip

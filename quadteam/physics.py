@@ -49,6 +49,7 @@ from flax import struct
 
 from quadteam.choices import BACKENDS  # the names, without JAX, for --help
 from quadteam.mjx_import import mjx
+from quadteam.scene import PARKED_DEPTH
 
 # Warp's capacities (MuJoCo Warp sizes its buffers up front): contacts for a
 # whole batch (``naconmax``, shared out among the environments a step sees)
@@ -159,32 +160,49 @@ def check_warp() -> None:
         ) from None
 
 
-def atlas_tiles(count: int) -> tuple[int, int]:
-    """``(nx, ny)``: the most nearly square grid of at least ``count`` tiles."""
-    nx = int(np.ceil(np.sqrt(count)))
-    return nx, int(np.ceil(count / nx))
+# Tiles a side of one Warp heightfield atlas.  Warp's heightfield contacts
+# are float32 in the heightfield's frame: on one atlas of 34 x 33 terrains
+# (540 x 400 m) a team on a far tile of zScale 0.5 fell through and went
+# NaN in 50 steps (lab log 45), on 5 x 5 (80 x 60 m) it stood as on
+# MuJoCo C, within the tolerances of tests/test_physics.py.
+MAX_ATLAS_SIDE = 5
 
 
-def _fill_atlas(mj_model: mujoco.MjModel, hfield_data: np.ndarray, count: int) -> None:
-    """Writes the bank ``hfield_data [L, V, nrow * ncol]`` into ``mj_model``'s one
-    heightfield, an atlas of ``atlas_tiles(L * V)`` tiles, terrain ``l * V + v``
-    at tile ``l * V + v`` (row-major); unused tiles stay flat."""
+def atlas_layout(count: int) -> tuple[int, tuple[int, int]]:
+    """``(atlases, (nx, ny))`` for ``count`` terrains: one atlas, the most nearly
+    square grid, where they fit in ``MAX_ATLAS_SIDE`` x ``MAX_ATLAS_SIDE``;
+    else as many atlases of that size as they need."""
+    side = MAX_ATLAS_SIDE
+    if count <= side * side:
+        nx = int(np.ceil(np.sqrt(count)))
+        return 1, (nx, int(np.ceil(count / nx)))
+    return int(np.ceil(count / (side * side))), (side, side)
+
+
+def _fill_atlas(mj_model: mujoco.MjModel, hfield_data: np.ndarray, atlases: int) -> None:
+    """Writes the bank ``hfield_data [L, V, nrow * ncol]`` into ``mj_model``'s
+    heightfields, ``atlases`` atlases of :func:`atlas_layout`'s tiles each:
+    terrain ``t = l * V + v`` at tile ``t % T`` (row-major) of atlas ``t // T``
+    (``T`` tiles an atlas); unused tiles stay flat."""
     levels, variants, n = hfield_data.shape
-    nx, ny = atlas_tiles(levels * variants)
+    count = levels * variants
+    want, (nx, ny) = atlas_layout(count)
     arow, acol = int(mj_model.hfield_nrow[0]), int(mj_model.hfield_ncol[0])
     nrow, ncol = arow // ny, acol // nx
-    if mj_model.nhfield != 1 or nrow * ncol != n or nrow * ny != arow or ncol * nx != acol:
+    if (
+        atlases != want or mj_model.nhfield != want or nrow * ncol != n
+        or nrow * ny != arow or ncol * nx != acol
+    ):  # fmt: skip
         raise ValueError(
-            f"the Warp terrain needs one heightfield of {nx} x {ny} tiles of {n} points, "
+            f"the Warp terrain needs {want} heightfield(s) of {nx} x {ny} tiles of {n} points, "
             f"the model has {mj_model.nhfield} of {arow} x {acol}"
         )
-    if count != levels * variants:
-        raise ValueError(f"{count} tile positions for {levels * variants} terrains")
-    atlas = np.zeros((ny, nrow, nx, ncol), np.float32)
-    tiles = hfield_data.reshape(levels * variants, nrow, ncol)
-    for k in range(levels * variants):
-        atlas[k // nx, :, k % nx, :] = tiles[k]
-    mj_model.hfield_data[:] = atlas.reshape(-1)
+    per = nx * ny
+    tiles = np.zeros((want * per, nrow, ncol), np.float32)
+    tiles[:count] = hfield_data.reshape(count, nrow, ncol)
+    # [atlas, tile row, row, tile column, column]: each atlas row-major in its tiles
+    grid = tiles.reshape(want, ny, nx, nrow, ncol).transpose(0, 1, 3, 2, 4)
+    mj_model.hfield_data[:] = grid.reshape(-1)
 
 
 class MjxPhysics:
@@ -193,12 +211,14 @@ class MjxPhysics:
     ``impl="warp"``: MJX's Warp implementation (backend ``mjx-warp``), the
     same contract; ``max_envs`` sizes its shared contact buffers.  MuJoCo
     Warp holds one ``hfield_data`` for every world (and MJX keeps
-    ``geom_dataid`` static), so on terrain the model's heightfield is an
-    atlas of every ``(level, variant)`` side by side
-    (:func:`quadteam.scene.build_model`'s ``tiles``), filled from
-    ``hfield_data`` here; each environment's step places the terrain geom
-    (:meth:`place_terrain`) so that its own tile lies where the single
-    terrain of MuJoCo C and the JAX implementation does.  The geom belongs
+    ``geom_dataid`` static), so on terrain every ``(level, variant)`` is a
+    tile of an atlas, a heightfield of at most ``MAX_ATLAS_SIDE`` x
+    ``MAX_ATLAS_SIDE`` terrains side by side, with as many atlases as the
+    bank needs (:func:`quadteam.scene.build_model`'s ``tiles`` and
+    ``atlases``), filled from ``hfield_data`` here; each environment's step
+    places its atlas's geom (:meth:`place_terrain`) so that its own tile lies
+    where the single terrain of MuJoCo C and the JAX implementation does,
+    and parks the others far below.  The geom belongs
     to the world body, whose geoms Warp positions once, in ``make_data``,
     and never again: its ``geom_xpos`` in each world's data is where that
     world's ground is.
@@ -217,13 +237,19 @@ class MjxPhysics:
         self._max_envs = max_envs
         self.max_batch = max_envs if impl == "warp" else None  # None: any batch
         self._hfield_data = hfield_data  # [L, V, nrow * ncol] or None (a plane)
-        # Warp on terrain: (the terrain geom, its position for each tile
-        # [L * V, 3], variants); ``terrain`` = (geom, tile positions).
+        # Warp on terrain: (the atlases' geoms [K], each terrain's atlas [L * V]
+        # and position there [L * V, 3], where an unused atlas waits [3],
+        # variants); ``terrain`` = (geoms, atlas and position of each terrain,
+        # parked position).
         self._atlas = None
         if impl == "warp" and hfield_data is not None:
-            geom, tile_pos = terrain
-            _fill_atlas(mj_model, np.asarray(hfield_data), len(tile_pos))
-            self._atlas = (geom, jp.asarray(tile_pos, jp.float32), np.shape(hfield_data)[1])
+            geoms, tile_atlas, tile_pos, parked = terrain
+            _fill_atlas(mj_model, np.asarray(hfield_data), len(geoms))
+            self._atlas = (
+                np.asarray(geoms), jp.asarray(tile_atlas, jp.int32),
+                jp.asarray(tile_pos, jp.float32), jp.asarray(parked, jp.float32),
+                np.shape(hfield_data)[1],
+            )  # fmt: skip
             self._hfield_data = None
         self.mjx_model = mjx.put_model(mj_model, impl=impl)
         self.n_substeps = n_substeps
@@ -250,9 +276,12 @@ class MjxPhysics:
         terrain does; otherwise ``data`` itself."""
         if self._atlas is None:
             return data
-        geom, tile_pos, num_variants = self._atlas
-        pos = tile_pos[level * num_variants + variant]
-        return data.replace(geom_xpos=data.geom_xpos.at[geom].set(pos))
+        geoms, tile_atlas, tile_pos, parked, num_variants = self._atlas
+        k = level * num_variants + variant
+        here = (jp.arange(len(geoms)) == tile_atlas[k])[:, None]
+        return data.replace(
+            geom_xpos=data.geom_xpos.at[geoms].set(jp.where(here, tile_pos[k], parked))
+        )
 
     def step(self, data: mjx.Data, level: jax.Array, variant: jax.Array, params=None) -> mjx.Data:
         """``params``: this environment's randomized model values (see
@@ -261,6 +290,10 @@ class MjxPhysics:
         data = self.place_terrain(data, level, variant)
         if params is not None:
             model = self._randomizer.apply_mjx(model, params)
+            if self._atlas is not None and len(self._atlas[0]) > 1:
+                geoms = self._atlas[0]  # every atlas the ground friction the first got
+                friction = model.geom_friction.at[geoms[1:]].set(model.geom_friction[geoms[0]])
+                model = model.replace(geom_friction=friction)
 
         def physics_step(d, _):
             return mjx.step(model, d), None
@@ -435,23 +468,28 @@ def make_physics(
 ) -> MjxPhysics | MujocoPhysics:  # fmt: skip
     """The physics of a backend name (``auto`` resolved, see :func:`resolve_backend`);
     ``randomizer``: a :class:`quadteam.randomize.Randomizer` whose values ``step``
-    may be given, or None.  ``bank_model(tiles)``: the same scene with its
-    heightfield an atlas of ``tiles = (nx, ny)`` terrains, and each tile's
-    centre from the atlas's (metres, x and y), which ``mjx-warp`` needs on
-    terrain (see :class:`MjxPhysics`)."""
+    may be given, or None.  ``bank_model(tiles, atlases)``: the same scene
+    with ``atlases`` heightfields, each an atlas of ``tiles = (nx, ny)``
+    terrains, and each tile's centre from its atlas's (metres, x and y),
+    which ``mjx-warp`` needs on terrain (see :class:`MjxPhysics`)."""
     name = resolve_backend(backend, flat=hfield_data is None)
     if name == "mjx-warp" and hfield_data is not None:
         if bank_model is None:
             raise ValueError("backend mjx-warp on terrain needs the scene with its terrain atlas")
         levels, variants = np.shape(hfield_data)[:2]
-        atlas_model, tile_offsets = bank_model(atlas_tiles(levels * variants))
-        geom = int(mj_model.geom("terrain").id)
-        tile_pos = np.asarray(mj_model.geom_pos[geom]) - np.asarray(
-            [[dx, dy, 0.0] for dx, dy in tile_offsets[: levels * variants]]
-        )
+        count = levels * variants
+        atlases, tiles = atlas_layout(count)
+        atlas_model, tile_offsets = bank_model(tiles, atlases)
+        names = ["terrain"] + [f"terrain_{k}" for k in range(1, atlases)]
+        geoms = [int(atlas_model.geom(n).id) for n in names]
+        base = np.asarray(mj_model.geom_pos[mj_model.geom("terrain").id], np.float64)
+        per = tiles[0] * tiles[1]
+        tile_pos = [base - [*tile_offsets[t % per], 0.0] for t in range(count)]
+        tile_atlas = [t // per for t in range(count)]
+        parked = base - [0.0, 0.0, PARKED_DEPTH]
         return MjxPhysics(
             atlas_model, np.asarray(hfield_data), n_substeps, randomizer=randomizer,
-            impl="warp", terrain=(geom, tile_pos),
+            impl="warp", terrain=(geoms, tile_atlas, tile_pos, parked),
         )  # fmt: skip
     if name in ("mjx", "mjx-warp"):
         hfield = None if hfield_data is None else jp.asarray(hfield_data)

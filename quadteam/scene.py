@@ -281,7 +281,7 @@ class SceneIndex:
 
 
 def build_spec(
-    cfg: SceneConfig, flat: bool = False, tiles: tuple[int, int] = (1, 1)
+    cfg: SceneConfig, flat: bool = False, tiles: tuple[int, int] = (1, 1), atlases: int = 1
 ) -> mujoco.MjSpec:
     """The team scene as an editable MjSpec (robots, payload, terrain).
 
@@ -294,9 +294,15 @@ def build_spec(
     the same spacing (:func:`atlas_shape`; tile ``k``'s centre at
     :func:`tile_offset`), for MuJoCo Warp, which holds one ``hfield_data``
     for every world: a world stands on its own terrain by moving the terrain
-    geom (``geom_pos``, which Warp batches per world) so that its tile lies
-    where the single terrain would.  Bodies, joints, geoms and sensors, and so
-    every address, are the same for any ``tiles``.
+    geom so that its tile lies where the single terrain would.  Warp's
+    contacts lose their precision far from a heightfield's centre (float32:
+    on an atlas of 34 x 33 tiles, 540 m across, a team on a far tile fell
+    through at zScale 0.5), so a larger bank is split over ``atlases``
+    heightfields of ``tiles`` each: the first is the terrain geom, the others
+    geoms ``terrain_1``, ... of a static body ``terrain_bank`` added last,
+    ``PARKED_DEPTH`` below the ground until a world moves one under its team.
+    Every address of the single scene's bodies, joints, geoms and sensors is
+    the same in these.
     """
     spec = mujoco.MjSpec()
     spec.modelname = f"quadteam_{cfg.num_agents}"
@@ -320,6 +326,12 @@ def build_spec(
     _add_robots(spec, cfg, ref_terrain, ref_payload, friction)
     _add_payload(spec, cfg, ref_payload, friction)
     _add_view(spec)
+    if atlases > 1:  # last, so that no address of the scene above moves
+        if flat:
+            raise ValueError("a flat scene has no heightfield to repeat")
+        bank = spec.worldbody.add_body(name="terrain_bank", pos=[0.0, 0.0, -PARKED_DEPTH])
+        for k in range(1, atlases):
+            _add_terrain(spec, cfg, ref_terrain, friction, False, tiles, f"terrain_{k}", bank)
     return spec
 
 
@@ -378,8 +390,9 @@ def _add_view(spec: mujoco.MjSpec) -> None:
 
 
 def _add_terrain(
-    spec: mujoco.MjSpec, cfg: SceneConfig, solref, friction, flat: bool, tiles=(1, 1)
-) -> None:
+    spec: mujoco.MjSpec, cfg: SceneConfig, solref, friction, flat: bool, tiles=(1, 1),
+    name: str = "terrain", body=None,
+) -> None:  # fmt: skip
     sx, sy = 0.5 * cfg.terrain_size[0], 0.5 * cfg.terrain_size[1]
     if flat:
         shape = {"type": mujoco.mjtGeom.mjGEOM_PLANE, "size": [sx, sy, 0.1]}
@@ -389,15 +402,15 @@ def _add_terrain(
             sx = 0.5 * (ncol - 1) * cfg.terrain_resolution
             sy = 0.5 * (nrow - 1) * cfg.terrain_resolution
         spec.add_hfield(
-            name="terrain",
+            name=name,
             size=[sx, sy, cfg.terrain_max_height, 0.1],
             nrow=nrow,
             ncol=ncol,
             userdata=[0.0] * (nrow * ncol),
         )
-        shape = {"type": mujoco.mjtGeom.mjGEOM_HFIELD, "hfieldname": "terrain"}
-    spec.worldbody.add_geom(
-        name="terrain",
+        shape = {"type": mujoco.mjtGeom.mjGEOM_HFIELD, "hfieldname": name}
+    (spec.worldbody if body is None else body).add_geom(
+        name=name,
         **shape,
         pos=[cfg.terrain_center[0], cfg.terrain_center[1], 0.0],
         contype=1,
@@ -409,12 +422,17 @@ def _add_terrain(
 
 
 def build_model(
-    cfg: SceneConfig, flat: bool = False, tiles: tuple[int, int] = (1, 1)
+    cfg: SceneConfig, flat: bool = False, tiles: tuple[int, int] = (1, 1), atlases: int = 1
 ) -> tuple[mujoco.MjModel, SceneIndex]:
-    """Compiles the scene (``flat`` and ``tiles``: see :func:`build_spec`);
-    returns model and addresses."""
-    model = build_spec(cfg, flat, tiles).compile()
+    """Compiles the scene (``flat``, ``tiles`` and ``atlases``: see
+    :func:`build_spec`); returns model and addresses."""
+    model = build_spec(cfg, flat, tiles, atlases).compile()
     return model, scene_index(model, cfg.num_agents)
+
+
+# Where the terrain geoms of a world not standing on them wait (metres below
+# the ground): far enough that no bounding box of the team reaches them.
+PARKED_DEPTH = 100.0
 
 
 def atlas_shape(cfg: SceneConfig, tiles: tuple[int, int]) -> tuple[int, int]:

@@ -70,8 +70,8 @@ class TeamWorld:
         )
         self.physics = physics.make_physics(
             config.backend, self.mj_model, self._hfield_data, sc.n_substeps, self.randomizer,
-            bank_model=lambda tiles: (
-                scene.build_model(sc, tiles=tiles)[0],
+            bank_model=lambda tiles, atlases: (
+                scene.build_model(sc, tiles=tiles, atlases=atlases)[0],
                 [scene.tile_offset(sc, tiles, k) for k in range(tiles[0] * tiles[1])],
             ),
         )  # fmt: skip

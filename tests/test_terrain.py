@@ -80,44 +80,55 @@ def test_height_at_matches_mujoco_heightfield_surface():
     np.testing.assert_allclose(ours, hits, atol=1e-5)
 
 
-def test_each_tile_of_the_warp_atlas_lies_where_the_single_terrain_does():
+@pytest.mark.parametrize("side, layout", [(5, (1, (3, 2))), (2, (2, (2, 2)))])
+def test_each_tile_of_the_warp_atlases_lies_where_the_single_terrain_does(
+    monkeypatch, side, layout
+):
     """MuJoCo Warp's terrain (quadteam/physics.py): every (level, variant) is a
-    tile of one heightfield, and a world moves the terrain geom to its tile's
-    position.  There the ground under any point must be that terrain's as the
-    single heightfield of MuJoCo C has it, here cast by rays on MuJoCo C."""
+    tile of an atlas heightfield (several where the bank is larger than one
+    may be: ``MAX_ATLAS_SIDE``), and a world moves its atlas's geom to its
+    tile's position, the others parked below.  There the ground under any
+    point must be that terrain's as the single heightfield of MuJoCo C has
+    it, here cast by rays on MuJoCo C."""
     from quadteam import physics
 
+    monkeypatch.setattr(physics, "MAX_ATLAS_SIDE", side)
     cfg = scene.SceneConfig(terrain_size=(3.0, 2.0), terrain_center=(0.5, -0.5))
     levels, variants = 2, 3
     rng = np.random.default_rng(0)
     bank = rng.uniform(0.0, 0.5, (levels, variants, np.prod(cfg.grid_shape)))
-    tiles = physics.atlas_tiles(levels * variants)
-    assert tiles == (3, 2)
-    atlas, index = scene.build_model(cfg, tiles=tiles)
-    physics._fill_atlas(atlas, bank, levels * variants)
+    atlases, tiles = physics.atlas_layout(levels * variants)
+    assert (atlases, tiles) == layout
+    model, index = scene.build_model(cfg, tiles=tiles, atlases=atlases)
+    physics._fill_atlas(model, bank, atlases)
     single, _ = scene.build_model(cfg)
-    geom = index.terrain_geom
+    geoms = [model.geom("terrain").id] + [model.geom(f"terrain_{k}").id for k in range(1, atlases)]
     geomgroup = np.zeros(6, np.uint8)
     geomgroup[0] = 1  # the terrain only
     xy = rng.uniform([-0.9, -1.4], [1.9, 0.4], size=(40, 2))  # inside the terrain
 
-    def ground(model):
-        data = mujoco.MjData(model)
-        mujoco.mj_forward(model, data)
+    def ground(m, want):
+        data = mujoco.MjData(m)
+        mujoco.mj_forward(m, data)
         geomid = np.zeros(1, np.int32)
-        out = [5.0 - mujoco.mj_ray(model, data, [x, y, 5.0], [0, 0, -1], geomgroup, 1, -1, geomid)
+        out = [5.0 - mujoco.mj_ray(m, data, [x, y, 5.0], [0, 0, -1], geomgroup, 1, -1, geomid)
                for x, y in xy]  # fmt: skip
-        assert geomid[0] == geom
+        assert geomid[0] == want
         return np.array(out)
 
-    for k in range(levels * variants):
-        dx, dy = scene.tile_offset(cfg, tiles, k)
-        atlas.geom_pos[geom] = single.geom_pos[geom] - [dx, dy, 0.0]
-        single.hfield_data[:] = bank.reshape(levels * variants, -1)[k]
-        np.testing.assert_allclose(ground(atlas), ground(single), atol=1e-5, err_msg=f"tile {k}")
-        assert np.ptp(ground(single)) > 0.1  # not vacuous: rough ground
-    with pytest.raises(ValueError, match="one heightfield of 3 x 2 tiles"):
-        physics._fill_atlas(single, bank, levels * variants)
+    base = single.geom_pos[index.terrain_geom]
+    per = tiles[0] * tiles[1]
+    for t in range(levels * variants):
+        for k, g in enumerate(geoms):  # the world position, less the geom's body's
+            dx, dy = scene.tile_offset(cfg, tiles, t % per)
+            where = base - [dx, dy, 0.0] if k == t // per else base - [0, 0, scene.PARKED_DEPTH]
+            model.geom_pos[g] = where - model.body_pos[model.geom_bodyid[g]]
+        single.hfield_data[:] = bank.reshape(levels * variants, -1)[t]
+        want = ground(single, index.terrain_geom)
+        np.testing.assert_allclose(ground(model, geoms[t // per]), want, atol=1e-5, err_msg=t)
+        assert np.ptp(want) > 0.1  # not vacuous: rough ground
+    with pytest.raises(ValueError, match=f"needs {atlases} heightfield"):
+        physics._fill_atlas(single, bank, atlases)
 
 
 def test_height_at_is_jittable_and_batched():

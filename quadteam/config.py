@@ -221,10 +221,10 @@ class ScenarioConfig:
     of the norm of all agents' errors stacked, the paper's matrix notation read
     literally); see :mod:`quadteam.rewards`."""
     backend: str = "auto"
-    """Physics: ``mjx`` (MuJoCo MJX, jitted), ``mjx-warp`` (MJX through Warp,
-    flat scenes), ``mujoco`` (MuJoCo C on every CPU core) or ``auto``
-    (``mujoco`` on a CPU; on one GPU ``mjx-warp`` where Warp is installed and
-    the scene is flat, else ``mjx``); see :func:`quadteam.physics.resolve_backend`."""
+    """Physics: ``mjx`` (MuJoCo MJX, jitted), ``mjx-warp`` (MJX through Warp),
+    ``mujoco`` (MuJoCo C on every CPU core) or ``auto`` (``mujoco`` on a CPU;
+    on one GPU ``mjx-warp`` where Warp is installed, else ``mjx``); see
+    :func:`quadteam.physics.resolve_backend`."""
     action_delay: int = 0
     """Control steps between a policy's action and the PD controller acting on
     it: 0 (the paper's) applies each action in the step it is computed; 1 is

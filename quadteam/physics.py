@@ -21,8 +21,7 @@ functions, whichever backend ran.
   environment state stays a pure value (checkpoints, auto-reset and the
   jitted trainer work as under MJX).
 * ``auto``: ``mujoco`` where JAX's default platform is the CPU; on one GPU
-  ``mjx-warp`` where Warp is installed and the scene is flat, else ``mjx``
-  (:func:`resolve_backend`).
+  ``mjx-warp`` where Warp is installed, else ``mjx`` (:func:`resolve_backend`).
 
 Both backends read the sensors at the same moment: MuJoCo evaluates them in
 the forward pass at the start of a physics step, so after a control step
@@ -89,28 +88,27 @@ def warp_installed() -> bool:
 def resolve_backend(name: str, flat: bool = False) -> str:
     """``mjx``, ``mjx-warp`` or ``mujoco`` for a backend name.  ``auto`` is decided
     by JAX's platform: ``mujoco`` on a CPU; on one GPU ``mjx-warp`` where Warp
-    is installed and the scene is ``flat`` (on terrain Warp runs from an atlas
-    of every terrain, see :class:`MjxPhysics`, not yet timed against the JAX
-    implementation; its contact buffers hold one device's batch), else
-    ``mjx``.  The Warp implementation trained 4.1 times
-    as fast as the JAX one at 4096 environments on one H100 (PERF.md)."""
+    is installed (its contact buffers hold one device's batch), else ``mjx``.
+    The Warp implementation trained 4.1 times as fast as the JAX one at 4096
+    environments on one H100 on flat ground (PERF.md), and on terrain (from
+    its atlases, see :class:`MjxPhysics`) at 201 000 env steps/s, three times
+    the JAX one's rate on flat ground, which heightfield contacts only slow
+    (lab log 45).  ``flat`` no longer changes the choice."""
     check_backend(name)
     if name == "auto":
         if jax.default_backend() == "cpu":
             return "mujoco"
-        return "mjx-warp" if _warp_fits(flat) is None else "mjx"
+        return "mjx-warp" if _warp_fits() is None else "mjx"
     return name
 
 
-def _warp_fits(flat: bool) -> str | None:
+def _warp_fits() -> str | None:
     """Why ``auto`` keeps to MJX's JAX implementation off a CPU, or None where
     the Warp implementation can run."""
     if jax.default_backend() != "gpu":
         return f"Warp runs on NVIDIA GPUs, not {jax.default_backend()}"
     if jax.device_count() > 1:
         return f"{jax.device_count()} devices: Warp's contact buffers hold one device's batch"
-    if not flat:
-        return "the scene has heightfield terrain"
     if not warp_installed():
         return "Warp is not installed"
     return None
@@ -121,8 +119,8 @@ def auto_reason(backend: str, flat: bool = True) -> str:
     if backend == "mujoco":
         return "no accelerator found, so MuJoCo C on the CPU"
     if backend == "mjx-warp":
-        return "one GPU, Warp installed and a flat scene, so MJX's Warp implementation"
-    return f"an accelerator, so MJX's JAX implementation ({_warp_fits(flat)})"
+        return "one GPU and Warp installed, so MJX's Warp implementation"
+    return f"an accelerator, so MJX's JAX implementation ({_warp_fits()})"
 
 
 @struct.dataclass

@@ -178,7 +178,7 @@ def test_backend_choice():
     [
         ("cpu", 1, True, True, "mujoco", "MuJoCo C"),
         ("gpu", 1, True, True, "mjx-warp", "Warp implementation"),  # the faster (PERF.md)
-        ("gpu", 1, True, False, "mjx", "heightfield"),  # Warp keeps one for the batch
+        ("gpu", 1, True, False, "mjx-warp", "Warp implementation"),  # from its atlases
         ("gpu", 1, False, True, "mjx", "not installed"),
         ("gpu", 2, True, True, "mjx", "2 devices"),  # its buffers hold one device's batch
         ("tpu", 1, True, True, "mjx", "not tpu"),

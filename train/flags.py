@@ -104,7 +104,7 @@ def train_parser() -> argparse.ArgumentParser:
         "--backend", choices=BACKENDS, default=None,
         help="physics: mjx, mjx-warp (MJX through Warp), mujoco (MuJoCo C on "
         "every core) or auto (the default: mujoco on a CPU; on one GPU mjx-warp where Warp is "
-        "installed and the scene is flat, else mjx)",
+        "installed, else mjx)",
     )  # fmt: skip
     p.add_argument("--hidden", default=None, help="network widths, e.g. 128,256,256")
     p.add_argument(

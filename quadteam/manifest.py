@@ -41,6 +41,10 @@ BACKS = {
         "row 5b: the terrain recipe with a height scan (summaries and curves; "
         "policy and metrics not kept)"
     ),
+    "terrain-gpu-H100": (
+        "row 5b: make train CONFIG=gpu-terrain on one H100 (MJX's Warp implementation, "
+        "68 M env steps; summaries and curves; policy and metrics not kept, lab log 45)"
+    ),
     "joystick-S0": (
         "row 6: make train CONFIG=joystick on the CPU, one policy for a joystick "
         "(summaries and curves; policy dropped)"

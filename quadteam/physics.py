@@ -216,10 +216,10 @@ class MjxPhysics:
     ``atlases``), filled from ``hfield_data`` here; each environment's step
     places its atlas's geom (:meth:`place_terrain`) so that its own tile lies
     where the single terrain of MuJoCo C and the JAX implementation does,
-    and parks the others far below.  The geom belongs
-    to the world body, whose geoms Warp positions once, in ``make_data``,
-    and never again: its ``geom_xpos`` in each world's data is where that
-    world's ground is.
+    and parks the others far below.  These geoms are static (the world
+    body's and a jointless body's welded to it), which Warp positions once,
+    in ``make_data``, and never again: their ``geom_xpos`` in each world's
+    data is where that world's ground is.
     """
 
     def __init__(
@@ -270,8 +270,8 @@ class MjxPhysics:
 
     def place_terrain(self, data: mjx.Data, level: jax.Array, variant: jax.Array) -> mjx.Data:
         """``data`` with terrain ``(level, variant)`` under the team: on Warp's
-        atlas, the terrain geom moved so that its tile lies where the single
-        terrain does; otherwise ``data`` itself."""
+        atlases, its atlas's geom moved so that its tile lies where the single
+        terrain does and the others parked; otherwise ``data`` itself."""
         if self._atlas is None:
             return data
         geoms, tile_atlas, tile_pos, parked, num_variants = self._atlas

@@ -149,10 +149,11 @@ def test_mjx_warp_trains_two_iterations(flat_warp):
 @pytest.mark.slow
 def test_mjx_warp_agrees_with_mujoco_c_on_rough_levels(rough_c):
     """Each environment on its own terrain under Warp, which holds one
-    ``hfield_data`` for the whole batch: every terrain is a heightfield asset
-    and each world's ``geom_dataid`` picks its own.  (Swapping ``hfield_data``
-    per environment, as the JAX implementation is given it, left environments
-    1-2 standing on environment 0's ground: 0.06 m off.)"""
+    ``hfield_data`` for the whole batch: every terrain is a tile of an atlas
+    heightfield, and each world moves the atlas so that its tile lies under
+    its team.  (Swapping ``hfield_data`` per environment, as the JAX
+    implementation is given it, left environments 1-2 standing on
+    environment 0's ground: 0.06 m off.)"""
     pytest.importorskip("warp", reason="backend mjx-warp needs warp-lang (the warp extra)")
     rough_warp = Compiled(quadteam.make_env("terrain", zscale_max=0.1, backend="mjx-warp"))
     assert rough_warp.env.backend == "mjx-warp"

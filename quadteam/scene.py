@@ -398,9 +398,8 @@ def _add_terrain(
         shape = {"type": mujoco.mjtGeom.mjGEOM_PLANE, "size": [sx, sy, 0.1]}
     else:
         nrow, ncol = atlas_shape(cfg, tiles)
-        if tuple(tiles) != (1, 1):
-            sx = 0.5 * (ncol - 1) * cfg.terrain_resolution
-            sy = 0.5 * (nrow - 1) * cfg.terrain_resolution
+        dx, dy = _spacing(cfg)  # the single terrain's: 0.5 * (n - 1) * spacing = its half size
+        sx, sy = 0.5 * (ncol - 1) * dx, 0.5 * (nrow - 1) * dy
         spec.add_hfield(
             name=name,
             size=[sx, sy, cfg.terrain_max_height, 0.1],
@@ -442,16 +441,22 @@ def atlas_shape(cfg: SceneConfig, tiles: tuple[int, int]) -> tuple[int, int]:
     return tiles[1] * nrow, tiles[0] * ncol
 
 
+def _spacing(cfg: SceneConfig) -> tuple[float, float]:
+    """The terrain grid's spacing in x and y (metres)."""
+    nrow, ncol = cfg.grid_shape
+    return cfg.terrain_size[0] / (ncol - 1), cfg.terrain_size[1] / (nrow - 1)
+
+
 def tile_offset(cfg: SceneConfig, tiles: tuple[int, int], k: int) -> tuple[float, float]:
     """Where the centre of tile ``k`` (row-major over ``tiles = (nx, ny)``) lies
     from the centre of the heightfield that holds them (metres, x and y)."""
     nrow, ncol = cfg.grid_shape
     arow, acol = atlas_shape(cfg, tiles)
     i, j = k % tiles[0], k // tiles[0]  # column block, row block
-    res = cfg.terrain_resolution
+    dx, dy = _spacing(cfg)
     return (
-        (i * ncol + 0.5 * (ncol - 1)) * res - 0.5 * (acol - 1) * res,
-        (j * nrow + 0.5 * (nrow - 1)) * res - 0.5 * (arow - 1) * res,
+        (i * ncol + 0.5 * (ncol - 1)) * dx - 0.5 * (acol - 1) * dx,
+        (j * nrow + 0.5 * (nrow - 1)) * dy - 0.5 * (arow - 1) * dy,
     )
 
 

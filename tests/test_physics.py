@@ -163,6 +163,26 @@ def test_mjx_warp_agrees_with_mujoco_c_on_rough_levels(rough_c):
     _assert_agree(_trace(rough_warp, levels), _trace(rough_c, levels))
 
 
+@pytest.mark.slow
+def test_mjx_warp_agrees_with_mujoco_c_on_randomized_rough_levels(rough_c):
+    """Domain randomization on Warp's atlases (a terrain robust run on one
+    GPU): each world's own masses, gains and frictions, the ground friction
+    it drew copied to every atlas, meet MuJoCo C's world from the same reset
+    keys within the flat tolerances."""
+    pytest.importorskip("warp", reason="backend mjx-warp needs warp-lang (the warp extra)")
+    from conftest import RANDOMIZED
+
+    kw = dict(zscale_max=0.1, **RANDOMIZED)
+    warp_env = Compiled(quadteam.make_env("terrain", backend="mjx-warp", **kw))
+    c_env = Compiled(quadteam.make_env("terrain", backend="mujoco", **kw))
+    levels = jp.arange(3)
+    a, b = _trace(warp_env, levels), _trace(c_env, levels)
+    _assert_agree(a, b)
+    # Not vacuous: the randomized worlds step apart from the nominal ones.
+    nominal = _trace(rough_c, levels)
+    assert np.abs(np.array([o for o, _ in b]) - np.array([o for o, _ in nominal])).max() > 0.1
+
+
 def test_backend_choice():
     assert physics.resolve_backend("mjx") == "mjx"
     assert physics.resolve_backend("mujoco") == "mujoco"

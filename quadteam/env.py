@@ -337,8 +337,11 @@ def make_env(scenario: str | ScenarioConfig = "straight", **overrides: Any) -> T
 
 
 # Environments built in this process, by their config (the newest last).
+# Four: a sweep's mass rows (5, 8, 10 and 30 kg) over several seeds' runs
+# visit four worlds in turn, and a cache of three missed on each (make
+# results built 44 environments and compiled 43 rollouts for its 33 worlds).
 _BUILT: dict = {}
-_BUILT_MAX = 3
+_BUILT_MAX = 4
 
 
 def shared_env(config: ScenarioConfig) -> TeamEnv:

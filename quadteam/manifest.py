@@ -28,7 +28,14 @@ BACKS = {
     "speed-finetuned": "row 2: parameterized velocity (Fig. 7)",
     "recipe-curve-S0": "row 3: make train CONFIG=curve, one run from recipe-S0's policy (Fig. 5)",
     "fig8-polished": "row 4: decentralized against centralized (Fig. 8)",
-    "terrain-finetuned-long-resumed": "row 5: rough terrain (Fig. 6); also the world test",
+    "terrain-finetuned-long-resumed": (
+        "lab log 2h: the old chain's terrain policy (summaries and figure; its policy in "
+        "git history); its config.json serves the world test"
+    ),
+    "terrain-robust-gpu-H100": (
+        "row 5: rough terrain (Fig. 6), the terrain robust variant trained on one H100 "
+        "(make train CONFIG=gpu-terrain-robust, two jobs), evaluated on MuJoCo C"
+    ),
     "terrain-unseen-S0": (
         "lab log 21: the terrain recipe's first run (summaries and curves; "
         "policy and metrics dropped)"

@@ -174,3 +174,31 @@ def test_level_after_follows_the_rule():
     np.testing.assert_array_equal(fixed.level_after(level, asked, dist, cmd), [3, 3])
     adaptive = curriculum.Curriculum("adaptive", num_levels=5)
     np.testing.assert_array_equal(adaptive.level_after(level, asked, dist, cmd), [3, 1])
+
+
+def test_every_robot_starts_on_the_hills_with_no_foot_inside_them():
+    """Spawned at the terrain under its trunk, at zScale 0.5 every robot had a
+    foot 5-37 mm inside the hills (32 starts), and MuJoCo C held such a foot
+    between the heightfield prisms' side faces: most falls on MuJoCo C (lab
+    log 46).  Now each robot stands as on flat ground where its highest foot
+    is: no foot inside the terrain, and each robot's lowest foot on it."""
+    import quadteam
+
+    env = quadteam.make_env("terrain", backend="mujoco", reset_joint_noise=0.0)
+    n = 32
+    keys = jax.random.split(jax.random.PRNGKey(3), n)
+    state = jax.jit(jax.vmap(env.reset))(keys, jp.full(n, env.num_levels - 1, jp.int32))
+    m, idx = env.mj_model, env.index
+    d = mujoco.MjData(m)
+    clearance = []
+    for i in range(n):
+        d.qpos[:] = np.asarray(state.data.qpos[i])
+        mujoco.mj_kinematics(m, d)
+        feet = d.geom_xpos[idx.foot_geoms]  # [A, 4, 3]
+        heights = env.heights_at(state.info["level"][i], state.info["variant"][i])
+        ground = np.asarray(env.terrain_height(heights, jp.asarray(feet[..., :2])))
+        clearance.append(feet[..., 2] - scene.FOOT_RADIUS - ground)
+    clearance = np.array(clearance)  # [n, A, 4] metres
+    assert clearance.min() > -0.001, clearance.min()  # was -0.037
+    assert clearance.min(axis=2).max() < 0.01  # every robot stands on a foot
+    assert np.median(clearance) > 0.002  # downhill feet hang: the hills are there

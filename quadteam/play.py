@@ -207,6 +207,7 @@ class World:
         self.origin = (sc.terrain_center[0] - 0.5 * sc.terrain_size[0],
                        sc.terrain_center[1] - 0.5 * sc.terrain_size[1])  # fmt: skip
         self.qpos0 = scene.standing_qpos(self.model, self.index, sc)
+        self.footprints = scene.foot_footprints(self.model, self.index, self.qpos0)
         self.standing = np.asarray(scene.STANDING_POSE, np.float64)
         self.vertices, self.radii = sc.vertices, sc.critical_radii
         self.dt = sc.control_dt
@@ -230,9 +231,13 @@ class World:
         variant = int(rng.integers(self.heights.shape[0]))
         heights, idx = self.heights[variant], self.index
         qpos = self.qpos0.copy()
-        ground = self.height_at(heights, qpos[idx.root_qpos[:, :2]])
-        qpos[idx.root_qpos[:, 2]] += ground
-        qpos[idx.payload_qpos[2]] = self.sc.payload_rest_height + ground.max() + 0.005
+        if self.flat:  # a plane at 0
+            lift = np.zeros(len(idx.root_qpos))
+        else:  # as the environment's spawn (quadteam.world.TeamWorld._spawn)
+            lift = terrain.spawn_lift(heights, qpos[idx.root_qpos[:, :2]], self.footprints,
+                                      self.origin, self.sc.terrain_resolution)  # fmt: skip
+        qpos[idx.root_qpos[:, 2]] += lift
+        qpos[idx.payload_qpos[2]] = self.sc.payload_rest_height + lift.max() + 0.005
         if joint_noise > 0:
             qpos[idx.joint_qpos] += rng.uniform(-joint_noise, joint_noise, idx.joint_qpos.shape)
         d = mujoco.MjData(self.model)

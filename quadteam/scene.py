@@ -507,6 +507,20 @@ def scene_index(model: mujoco.MjModel, num_agents: int) -> SceneIndex:
     )
 
 
+def foot_footprints(model: mujoco.MjModel, index: SceneIndex, qpos: np.ndarray) -> np.ndarray:
+    """``[A, 4, 5, 2]``: where each foot of the team standing at ``qpos`` (on
+    flat ground) meets the ground: its centre and four points a foot radius
+    off it, the points whose highest terrain a robot's spawn clears
+    (:func:`quadteam.terrain.spawn_lift`)."""
+    d = mujoco.MjData(model)
+    d.qpos[:] = np.asarray(qpos)
+    mujoco.mj_kinematics(model, d)
+    feet = d.geom_xpos[index.foot_geoms][..., :2]  # [A, 4, 2]
+    r = FOOT_RADIUS
+    ring = np.array([[0.0, 0.0], [r, 0.0], [-r, 0.0], [0.0, r], [0.0, -r]])
+    return (feet[:, :, None, :] + ring).astype(np.float32)
+
+
 def standing_qpos(model: mujoco.MjModel, index: SceneIndex, cfg: SceneConfig) -> np.ndarray:
     """qpos of the team standing on flat ground with the payload on top, [nq]."""
     qpos = np.array(model.qpos0)

@@ -161,6 +161,25 @@ def level_buffers(cfg: TerrainConfig, shape: tuple[int, int], resolution: float)
     return out
 
 
+def spawn_lift(
+    heights: Array, root_xy: Array, footprints: Array, origin: tuple[float, float],
+    resolution: float,
+) -> Array:  # fmt: skip
+    """``[A]``: how far above its flat-ground pose each robot of a new episode
+    stands: at the highest terrain under any of its feet (``footprints``,
+    :func:`quadteam.scene.foot_footprints`), or under its trunk where that is
+    higher.  The uphill feet touch, the downhill ones hang.  At the terrain
+    under the trunk alone, at zScale 0.5 every robot started with a foot
+    5-37 mm inside the hills, and MuJoCo C held such a foot between the
+    heightfield's prisms' side faces (opposite horizontal contact normals)
+    while MJX pushed it out: most falls on MuJoCo C (lab log 46).  On a plane
+    every height is 0 and so is the lift."""
+    xp = namespace(heights, root_xy)
+    ground = height_at(heights, root_xy, origin, resolution)  # [A]
+    under_feet = height_at(heights, footprints, origin, resolution)  # [A, 4, 5]
+    return xp.maximum(ground, under_feet.max(axis=(-2, -1)))
+
+
 def height_at(heights: Array, xy: Array, origin: tuple[float, float], resolution: float) -> Array:
     """Terrain height under points, on MuJoCo's triangulated heightfield surface.
 

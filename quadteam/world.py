@@ -16,7 +16,6 @@ from typing import Any
 
 import jax
 import jax.numpy as jp
-import mujoco
 import numpy as np
 from flax import struct
 
@@ -86,7 +85,7 @@ class TeamWorld:
 
         self._standing = jp.asarray(scene.STANDING_POSE)
         self._qpos0 = jp.asarray(scene.standing_qpos(self.mj_model, self.index, sc))
-        self._foot_ground_xy = jp.asarray(_foot_footprints(self.mj_model, self.index, self._qpos0))
+        self._footprints = jp.asarray(scene.foot_footprints(self.mj_model, self.index, self._qpos0))
         self._data0 = self.physics.make_data()
 
         self._push_steps = max(1, round(config.push.every_s / sc.control_dt))
@@ -151,23 +150,20 @@ class TeamWorld:
         return readings.read(self.index, data, heights, self.terrain_height, fresh)
 
     def _spawn(self, level: jax.Array, variant: jax.Array, key_noise, noise: float):
-        """The physics data of a new episode: every robot standing on the terrain
-        under its vertex, the payload resting level on the highest support, the
-        joints moved by a uniform draw in +-``noise`` (``key_noise`` None: none),
-        the controllers holding the standing pose."""
+        """The physics data of a new episode: every robot under its vertex,
+        standing as on flat ground at the highest terrain under its feet
+        (:func:`quadteam.terrain.spawn_lift`), the payload resting level on the
+        highest support, the joints moved by a uniform draw in +-``noise``
+        (``key_noise`` None: none), the controllers holding the standing pose."""
         heights = self.heights_at(level, variant)
         idx = self.index
         qpos = self._qpos0
-        # Each robot stands as on flat ground where its highest foot is: on a
-        # slope the uphill feet touch, the downhill ones hang a little.  Set at
-        # the terrain under the trunk instead, every robot started with a foot
-        # 5-37 mm inside the zScale-0.5 hills, and MuJoCo C held such a foot
-        # between the heightfield prisms' side faces (opposite horizontal
-        # contact normals) while MJX pushed it out: most falls on MuJoCo C
-        # (lab log 46).  On a plane every height is 0: nothing changes.
-        ground = self.terrain_height(heights, qpos[idx.root_qpos[:, :2]])
-        under_feet = jp.max(self.terrain_height(heights, self._foot_ground_xy), axis=(1, 2))
-        lift = jp.maximum(ground, under_feet)  # [A]
+        # Each robot stands as on flat ground where its highest foot is
+        # (quadteam.play's reset does the same).
+        lift = terrain.spawn_lift(
+            heights, qpos[idx.root_qpos[:, :2]], self._footprints, self.terrain_origin,
+            self.config.scene.terrain_resolution,
+        )  # fmt: skip
         qpos = qpos.at[idx.root_qpos[:, 2]].add(lift)
         payload_z = self.config.scene.payload_rest_height + jp.max(lift) + 0.005
         qpos = qpos.at[idx.payload_qpos[2]].set(payload_z)
@@ -235,16 +231,3 @@ class TeamWorld:
         rest = {k: tree[k] for k in ("obs", "reward", "done", "metrics", "info")}
         data, rest = jax.jit(lambda c, r: (fill(**c), r))(carried, rest)
         return State(data, rest["obs"], rest["reward"], rest["done"], rest["metrics"], rest["info"])
-
-
-def _foot_footprints(model, index: scene.SceneIndex, qpos0) -> np.ndarray:
-    """``[A, 4, 5, 2]``: where each foot of the standing team (``qpos0``, on
-    flat ground) meets the ground: its centre and four points a foot radius
-    off it, the points whose highest terrain a robot's spawn height clears."""
-    d = mujoco.MjData(model)
-    d.qpos[:] = np.asarray(qpos0)
-    mujoco.mj_kinematics(model, d)
-    feet = d.geom_xpos[index.foot_geoms][..., :2]  # [A, 4, 2]
-    r = scene.FOOT_RADIUS
-    ring = np.array([[0.0, 0.0], [r, 0.0], [-r, 0.0], [0.0, r], [0.0, -r]])
-    return (feet[:, :, None, :] + ring).astype(np.float32)

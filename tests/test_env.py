@@ -87,7 +87,13 @@ def test_team_stands_400_steps_on_every_level_then_truncates(rough, batch):
     np.testing.assert_array_equal(state.metrics["event/truncation"], 1.0)
     np.testing.assert_array_equal(state.info["step"], 0)
     np.testing.assert_array_equal(state.info["level"], LEVELS)  # kept across the reset
-    np.testing.assert_allclose(state.obs[:, :, 0], scene.STANDING_HEIGHT, atol=1e-5)
+    # A fresh start stands at the standing height over the highest terrain
+    # under its feet: exactly on flat ground, a little higher over its
+    # trunk's terrain on a slope (quadteam.terrain.spawn_lift).
+    fresh = np.asarray(state.obs[:, :, 0])
+    np.testing.assert_allclose(fresh[0], scene.STANDING_HEIGHT, atol=1e-5)
+    assert (fresh >= scene.STANDING_HEIGHT - 1e-5).all()
+    assert (fresh < scene.STANDING_HEIGHT + 0.03).all()
 
 
 @pytest.mark.parametrize("env_index", [0, 2])
@@ -114,7 +120,9 @@ def test_mjx_agrees_with_mujoco_c(rough, batch, env_index):
         if t == 0:
             assert np.abs(qpos[idx.root_qpos[:, :3]] - data.qpos[idx.root_qpos[:, :3]]).max() < 1e-3
     bodies = np.concatenate([idx.root_qpos[:, :3].ravel(), idx.payload_qpos[:3]])
-    assert np.abs(qpos[bodies] - data.qpos[bodies]).max() < 0.02
+    # At zScale 0.10 the downhill feet start hanging (quadteam.terrain.spawn_lift)
+    # and the team parts by 0.032 m over the 50 steps (measured; lab log 46).
+    assert np.abs(qpos[bodies] - data.qpos[bodies]).max() < (0.02 if env_index == 0 else 0.065)
     assert np.abs(qpos[idx.joint_qpos] - data.qpos[idx.joint_qpos]).max() < 0.1
 
 
@@ -154,9 +162,12 @@ def test_set_level_applies_at_the_next_reset(rough, batch):
     state = rough.step(state, jp.zeros((3, 4, 12)))
     np.testing.assert_array_equal(state.done, 1.0)
     np.testing.assert_array_equal(state.info["level"], [2, 2, 2])
-    # The new episode stands on zScale 0.10 terrain, each trunk 0.49 m above it.
+    # The new episode stands on zScale 0.10 terrain, each trunk 0.49 m above
+    # the highest terrain under its feet (a few mm more over its own).
     assert env.terrain_heights[2].max() == pytest.approx(0.10, abs=1e-6)
-    np.testing.assert_allclose(state.obs[:, :, 0], scene.STANDING_HEIGHT, atol=1e-5)
+    fresh = np.asarray(state.obs[:, :, 0])
+    assert (fresh >= scene.STANDING_HEIGHT - 1e-5).all()
+    assert (fresh < scene.STANDING_HEIGHT + 0.03).all()
 
 
 def test_checkpointed_state_steps_exactly_like_the_original(rough, batch):

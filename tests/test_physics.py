@@ -29,6 +29,22 @@ OBS_TOLERANCE = {
     "p_R": 0.03, "h_tgt": 0.005, "v_tgt": 0.08, "e_v": 0.1, "e_w": 0.6, "s_vr": 0.03,
 }  # fmt: skip
 PAYLOAD_TOLERANCE = {"p": 0.02, "theta": 0.01, "v": 0.4, "omega": 0.3}
+FLAT = {"obs": OBS_TOLERANCE, "payload": PAYLOAD_TOLERANCE, "reward": {}}
+# On rough levels each robot starts at the standing height over the highest
+# terrain under its feet (quadteam.terrain.spawn_lift): its downhill feet
+# hang and drop, the payload rests on the highest support and tips onto the
+# others, and the two simulators resolve that start apart.  Measured on MJX's
+# JAX implementation over 50 steps at zScale 0-0.10 (lab log 46): the robots'
+# position under the payload p_R 0.097 m, their velocity error e_v 0.130 m/s,
+# s_vr 0.038; the payload's position 0.030 m, tilt 0.024 rad, speed 0.68 m/s;
+# r_v 0.0029 and slip 0.035 a step.  When every trunk stood over its own
+# terrain (feet up to 37 mm inside the hills at zScale 0.5) each was within
+# the flat tolerances; these are about twice the new values.
+ROUGH = {
+    "obs": {**OBS_TOLERANCE, "p_R": 0.2, "e_v": 0.26, "s_vr": 0.075},
+    "payload": {**PAYLOAD_TOLERANCE, "p": 0.06, "theta": 0.05, "v": 1.4},
+    "reward": {"reward/linear_velocity": 0.006, "reward/slip": 0.07},
+}
 # Weighted reward terms, per step; slip sums over the feet in contact, whose
 # flags flip where a foot hovers at the contact margin, so it gets more room.
 REWARD_TOLERANCE = 0.002
@@ -54,7 +70,7 @@ def flat_pair(flat_mjx):
     return [flat_mjx, Compiled(quadteam.make_env("straight", backend="mujoco"))]
 
 
-def _assert_agree(a, b):
+def _assert_agree(a, b, tolerance=FLAT):
     obs_a = np.array([o for o, _ in a])  # [T, B, A, 196]
     obs_b = np.array([o for o, _ in b])
     agent = slice(0, observations.AGENT_SIZE)  # each row's own block
@@ -64,11 +80,11 @@ def _assert_agree(a, b):
             assert agree > 0.95, f"foot contact flags agree on {agree:.1%}"
             continue
         diff = np.abs(obs_a[..., agent][..., sl] - obs_b[..., agent][..., sl]).max()
-        assert diff < OBS_TOLERANCE[name], f"{name}: {diff:.4f}"
+        assert diff < tolerance["obs"][name], f"{name}: {diff:.4f}"
     for name in observations.PAYLOAD_SLICES:
         p = observations.payload_index(4, name)
         diff = np.abs(obs_a[..., p] - obs_b[..., p]).max()
-        assert diff < PAYLOAD_TOLERANCE[name], f"payload {name}: {diff:.4f}"
+        assert diff < tolerance["payload"][name], f"payload {name}: {diff:.4f}"
     for key in a[0][1]:
         va = np.array([m[key] for _, m in a])
         vb = np.array([m[key] for _, m in b])
@@ -76,6 +92,7 @@ def _assert_agree(a, b):
             np.testing.assert_array_equal(va, vb, err_msg=key)
         elif key.startswith("reward/"):
             tol = SLIP_TOLERANCE if key == "reward/slip" else REWARD_TOLERANCE
+            tol = tolerance["reward"].get(key, tol)
             assert np.abs(va - vb).max() < tol, f"{key}: {np.abs(va - vb).max():.5f}"
     # Not vacuous: the gait moves the team and the two traces are not identical.
     assert np.abs(obs_a[..., 16:28]).max() > 1.0  # joint velocities of the swing
@@ -90,7 +107,7 @@ def test_backends_agree_on_flat_ground(flat_pair):
 
 def test_backends_agree_on_rough_levels(rough_mjx, rough_c):
     levels = jp.arange(3)
-    _assert_agree(_trace(rough_mjx, levels), _trace(rough_c, levels))
+    _assert_agree(_trace(rough_mjx, levels), _trace(rough_c, levels), ROUGH)
 
 
 def test_backends_agree_under_domain_randomization(randomized_mjx, randomized_c, flat_c):
@@ -160,7 +177,7 @@ def test_mjx_warp_agrees_with_mujoco_c_on_rough_levels(rough_c):
     m = rough_warp.env.physics._mj_model  # 3 levels x 2 variants: an atlas of 3 x 2 tiles
     assert (m.nhfield, m.hfield_nrow[0], m.hfield_ncol[0]) == (1, 2 * 121, 3 * 161)
     levels = jp.arange(3)
-    _assert_agree(_trace(rough_warp, levels), _trace(rough_c, levels))
+    _assert_agree(_trace(rough_warp, levels), _trace(rough_c, levels), ROUGH)
 
 
 @pytest.mark.slow
@@ -177,7 +194,7 @@ def test_mjx_warp_agrees_with_mujoco_c_on_randomized_rough_levels(rough_c):
     c_env = Compiled(quadteam.make_env("terrain", backend="mujoco", **kw))
     levels = jp.arange(3)
     a, b = _trace(warp_env, levels), _trace(c_env, levels)
-    _assert_agree(a, b)
+    _assert_agree(a, b, ROUGH)
     # Not vacuous: the randomized worlds step apart from the nominal ones.
     nominal = _trace(rough_c, levels)
     assert np.abs(np.array([o for o, _ in b]) - np.array([o for o, _ in nominal])).max() > 0.1

@@ -29,7 +29,7 @@ BACKS = {
     "recipe-curve-S0": "row 3: make train CONFIG=curve, one run from recipe-S0's policy (Fig. 5)",
     "fig8-polished": "row 4: decentralized against centralized (Fig. 8)",
     "terrain-finetuned-long-resumed": (
-        "lab log 2h: the old chain's terrain policy (summaries and figure; its policy in "
+        "lab log 2h: the old chain's terrain policy (summaries; its policy and figure in "
         "git history); its config.json serves the world test"
     ),
     "terrain-robust-gpu-H100": (
@@ -41,8 +41,9 @@ BACKS = {
         "policy and metrics dropped)"
     ),
     "terrain-unseen-S1": (
-        "row 5b: make train CONFIG=terrain (std reset to 0.3); unseen terrain; "
-        "ext-2300/: 760 more iterations at zScale 0.5 (lab log 27); policy dropped"
+        "row 5b: make train CONFIG=terrain (std reset to 0.3); unseen terrain; eval/ "
+        "remade with the team spawned clear of the hills (lab log 46; the policy from git "
+        "history); ext-2300/: 760 more iterations at zScale 0.5 (lab log 27); policy dropped"
     ),
     "terrain-scan-S0": (
         "row 5b: the terrain recipe with a height scan (summaries and curves; "
@@ -50,7 +51,8 @@ BACKS = {
     ),
     "terrain-gpu-H100": (
         "row 5b: make train CONFIG=gpu-terrain on one H100 (MJX's Warp implementation, "
-        "68 M env steps; summaries and curves; policy and metrics not kept, lab log 45)"
+        "68 M env steps; summaries, made with the team spawned into the hills, and "
+        "curves; policy and metrics not kept, lab log 45)"
     ),
     "joystick-S0": (
         "row 6: make train CONFIG=joystick on the CPU, one policy for a joystick "

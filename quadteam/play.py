@@ -231,11 +231,9 @@ class World:
         variant = int(rng.integers(self.heights.shape[0]))
         heights, idx = self.heights[variant], self.index
         qpos = self.qpos0.copy()
-        if self.flat:  # a plane at 0
-            lift = np.zeros(len(idx.root_qpos))
-        else:  # as the environment's spawn (quadteam.world.TeamWorld._spawn)
-            lift = terrain.spawn_lift(heights, qpos[idx.root_qpos[:, :2]], self.footprints,
-                                      self.origin, self.sc.terrain_resolution)  # fmt: skip
+        # As the environment's spawn (quadteam.world.TeamWorld._spawn); 0 on a plane.
+        lift = terrain.spawn_lift(heights, qpos[idx.root_qpos[:, :2]], self.footprints,
+                                  self.origin, self.sc.terrain_resolution)  # fmt: skip
         qpos[idx.root_qpos[:, 2]] += lift
         qpos[idx.payload_qpos[2]] = self.sc.payload_rest_height + lift.max() + 0.005
         if joint_noise > 0:

@@ -85,7 +85,15 @@ class TeamWorld:
 
         self._standing = jp.asarray(scene.STANDING_POSE)
         self._qpos0 = jp.asarray(scene.standing_qpos(self.mj_model, self.index, sc))
-        self._footprints = jp.asarray(scene.foot_footprints(self.mj_model, self.index, self._qpos0))
+        # How high each robot of a new episode stands on each terrain, [L, V, A]:
+        # a table made once, so a reset (every step, under auto-reset) looks it up.
+        footprints = scene.foot_footprints(self.mj_model, self.index, self._qpos0)
+        root_xy = np.asarray(self._qpos0)[self.index.root_qpos[:, :2]]
+        self._spawn_lifts = jp.asarray(np.array([
+            [terrain.spawn_lift(h, root_xy, footprints, self.terrain_origin, sc.terrain_resolution)
+             for h in level]
+            for level in self.terrain_heights
+        ], np.float32))  # fmt: skip
         self._data0 = self.physics.make_data()
 
         self._push_steps = max(1, round(config.push.every_s / sc.control_dt))
@@ -155,15 +163,11 @@ class TeamWorld:
         (:func:`quadteam.terrain.spawn_lift`), the payload resting level on the
         highest support, the joints moved by a uniform draw in +-``noise``
         (``key_noise`` None: none), the controllers holding the standing pose."""
-        heights = self.heights_at(level, variant)
         idx = self.index
         qpos = self._qpos0
         # Each robot stands as on flat ground where its highest foot is
         # (quadteam.play's reset does the same).
-        lift = terrain.spawn_lift(
-            heights, qpos[idx.root_qpos[:, :2]], self._footprints, self.terrain_origin,
-            self.config.scene.terrain_resolution,
-        )  # fmt: skip
+        lift = self._spawn_lifts[level, variant]  # [A]
         qpos = qpos.at[idx.root_qpos[:, 2]].add(lift)
         payload_z = self.config.scene.payload_rest_height + jp.max(lift) + 0.005
         qpos = qpos.at[idx.payload_qpos[2]].set(payload_z)

@@ -185,7 +185,7 @@ def test_mjx_warp_agrees_with_mujoco_c_on_randomized_rough_levels(rough_c):
     """Domain randomization on Warp's atlases (a terrain robust run on one
     GPU): each world's own masses, gains and frictions, the ground friction
     it drew copied to every atlas, meet MuJoCo C's world from the same reset
-    keys within the flat tolerances."""
+    keys within the rough-level tolerances (``ROUGH``)."""
     pytest.importorskip("warp", reason="backend mjx-warp needs warp-lang (the warp extra)")
     from conftest import RANDOMIZED
 

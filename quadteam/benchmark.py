@@ -327,7 +327,7 @@ def _training_rows(
         f"{'training':>15} {env.backend:>8} {env.config.name:>16} {'compile s':>9} "
         f"{'s/iteration':>11} {'env steps/s':>12} {'in physics':>10}"
     )
-    for layout in layouts or LAYOUTS:
+    for layout in LAYOUTS if layouts is None else layouts:
         r = measure_training(env, layout, num_envs, unroll, num_minibatches=minibatches)
         r["scenario"] = env.config.name
         rows.append(r)
@@ -376,7 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--layouts", nargs="+", default=None, metavar="LAYOUT",
         help="--training's layouts (default: every layout and brax's PPO for the first "
-        "scenario, the decentralized layout for the others); named, no brax row",
+        "scenario, the decentralized layout for the others); 'brax' names brax's PPO row",
     )  # fmt: skip
     p.add_argument("--unroll", type=int, default=25, help="unroll length of --training")
     p.add_argument("--minibatches", type=int, default=4, help="minibatches of --training")
@@ -425,16 +425,27 @@ def main(argv: list[str] | None = None) -> dict:
     if args.training:
         result["training"] = []
         for (scenario, _), env in envs.items():
-            first = scenario == args.scenario[0] and args.layouts is None
-            layouts = args.layouts or (None if first else ("decentralized",))
+            layouts, brax = training_plan(args.layouts, scenario == args.scenario[0])
             _training_rows(
                 env, args.training, args.unroll, args.minibatches, result["training"], save,
-                layouts=layouts, brax=first,
+                layouts=layouts, brax=brax,
             )  # fmt: skip
     save()
     if args.out:
         print(f"wrote {args.out}")
     return result
+
+
+def training_plan(named, first: bool) -> tuple:
+    """(our layouts or None for all, whether brax's PPO row runs) of one scenario.
+
+    Unnamed: the first scenario gets every layout and brax's row, the others the
+    decentralized layout.  Named: those layouts, and brax's row where "brax" is
+    among them (the first scenario only).
+    """
+    if named is None:
+        return (None if first else ("decentralized",)), first
+    return tuple(x for x in named if x != "brax"), first and "brax" in named
 
 
 def _check_args(p: argparse.ArgumentParser, args) -> None:
@@ -447,8 +458,8 @@ def _check_args(p: argparse.ArgumentParser, args) -> None:
     from quadteam.networks import LAYOUTS
 
     for layout in args.layouts or ():
-        if layout not in LAYOUTS:
-            p.error(f"--layouts {layout}: unknown; choose from {', '.join(LAYOUTS)}")
+        if layout not in (*LAYOUTS, "brax"):
+            p.error(f"--layouts {layout}: unknown; choose from {', '.join(LAYOUTS)}, brax")
 
 
 def _cpu_rows(args, envs: dict, result: dict, save) -> None:

@@ -53,6 +53,15 @@ def test_brax_stock_ppo_runs_on_the_team_env(rough_c):
     assert len(r["sps_per_epoch"]) == 3 and r["env_steps_per_s"] > 0
 
 
+def test_layouts_name_the_training_rows_brax_among_them():
+    assert benchmark.training_plan(None, True) == (None, True)
+    assert benchmark.training_plan(None, False) == (("decentralized",), False)
+    assert benchmark.training_plan(["decentralized", "brax"], True) == (("decentralized",), True)
+    assert benchmark.training_plan(["brax"], True) == ((), True)
+    assert benchmark.training_plan(["shared"], True) == (("shared",), False)
+    assert benchmark.training_plan(["brax"], False) == ((), False)
+
+
 def test_bad_arguments_are_refused(capsys):
     cases = (
         (["--batch", "0"], "--batch 0"),

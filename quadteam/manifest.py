@@ -43,7 +43,8 @@ BACKS = {
     "terrain-unseen-S1": (
         "row 5b: make train CONFIG=terrain (std reset to 0.3); unseen terrain; eval/ "
         "remade with the team spawned clear of the hills (lab log 46; the policy from git "
-        "history); ext-2300/: 760 more iterations at zScale 0.5 (lab log 27); policy dropped"
+        "history); ext-2300/: 760 more iterations at zScale 0.5 (lab log 27); policy and "
+        "metrics dropped"
     ),
     "terrain-scan-S0": (
         "row 5b: the terrain recipe with a height scan (summaries and curves; "
@@ -60,7 +61,7 @@ BACKS = {
     ),
     "joystick-gpu-H100": (
         "row 6: make train CONFIG=gpu-joystick on one H100 (command frame, r_aa 0.05), "
-        "then 883 iterations more; stage1/: the first run's config, metrics, turns"
+        "then 883 iterations more; stage1/: the first run's config and turns"
     ),
     "gpu-warp-H100": (
         "row 0b: make train CONFIG=gpu on one H100, MJX's Warp implementation "
@@ -69,6 +70,10 @@ BACKS = {
     "gpu-straight-H100": (
         "row 0b: the same recipe on MJX's JAX implementation, 850 iterations "
         "(summaries and curves; policy dropped)"
+    ),
+    "robust-gpu-H200": (
+        "row 7: make train CONFIG=gpu-robust, the straight robust variant trained on one "
+        "H200 (MJX's Warp implementation), evaluated on MuJoCo C"
     ),
     "recipe-robust-S0": "row 7: make train CONFIG=robust, randomized worlds (beyond the paper)",
     "curve-robust-S0": (

@@ -57,6 +57,15 @@ from quadteam.scene import PARKED_DEPTH
 WARP_CONTACTS_PER_ENV = 64
 WARP_MAX_ENVS = 8192
 WARP_NJMAX = 256
+# MuJoCo Warp prints from its kernels whenever a step overflows anything
+# (``m.opt.warn_overflow``, a mask of ``mujoco_warp.OverflowType``).  Two of
+# them are ours by choice: the solver's 4 Newton and 5 line-search iterations
+# (chosen for their agreement with MuJoCo C, PERF.md), reached in nearly every
+# step: on one GPU a benchmark run printed 387 758 lines, and the training
+# iteration ran 1.20 times as fast without them (PERF.md).  Those two stay
+# silent; every other overflow (contacts, constraint rows, heightfield
+# prisms) still prints.
+WARP_SILENT_OVERFLOWS = (1 << 9) | (1 << 10)  # OverflowType.ITERATIONS | LS_ITERATIONS
 
 # The mjx.Data fields one step carries to the next (the rest it recomputes).
 CARRIED = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "time")
@@ -65,6 +74,14 @@ _UNSTABLE = (
     mujoco.mjtWarning.mjWARN_BADQVEL,
     mujoco.mjtWarning.mjWARN_BADQPOS,
 )
+
+
+def _quiet_warp(model: mjx.Model) -> mjx.Model:
+    """``model`` with :data:`WARP_SILENT_OVERFLOWS` left out of Warp's
+    warning mask (a static field: the kernels compile with it)."""
+    impl = model.opt._impl
+    mask = int(impl.warn_overflow) & ~WARP_SILENT_OVERFLOWS
+    return model.replace(opt=model.opt.replace(_impl=impl.replace(warn_overflow=mask)))
 
 
 def check_backend(name: str) -> None:
@@ -250,6 +267,8 @@ class MjxPhysics:
             )  # fmt: skip
             self._hfield_data = None
         self.mjx_model = mjx.put_model(mj_model, impl=impl)
+        if impl == "warp":
+            self.mjx_model = _quiet_warp(self.mjx_model)
         self.n_substeps = n_substeps
         self._randomizer = randomizer  # quadteam.randomize.Randomizer or None
 

@@ -138,6 +138,23 @@ def test_mjx_warp_agrees_with_mujoco_c_on_flat_ground(flat_warp, flat_c):
 
 
 @pytest.mark.slow
+def test_warp_stays_silent_on_the_solver_limits_we_chose(flat_warp, capfd):
+    """Warp's warning mask leaves out only the Newton and line-search limits
+    (PERF.md's 4 and 5 iterations, reached nearly every step), so its kernels
+    stop printing them while every other overflow still prints."""
+    from mujoco.mjx.third_party.mujoco_warp import OverflowType
+
+    from quadteam.physics import WARP_SILENT_OVERFLOWS
+
+    assert WARP_SILENT_OVERFLOWS == OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS
+    mask = flat_warp.env.physics.mjx_model.opt._impl.warn_overflow
+    assert mask == int(OverflowType.ALL) & ~WARP_SILENT_OVERFLOWS
+    assert mask & OverflowType.HFIELD and mask & OverflowType.NARROWPHASE
+    _trace(flat_warp, jp.zeros(2, jp.int32))
+    assert "iterations limit reached" not in capfd.readouterr().out
+
+
+@pytest.mark.slow
 def test_mjx_warp_trains_two_iterations(flat_warp):
     """The training iteration compiles and runs on Warp, and its donated state
     leaves the environment's own data whole (Warp's batch-wide contact

@@ -184,6 +184,34 @@ def resume_metrics(run_dir: Path) -> list[dict[str, Any]]:
     return rows
 
 
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def metrics_line(row: dict[str, Any]) -> str:
+    """One JSONL line of ``row``, each float that is a float32 written as
+    float32's shortest decimal (``14.615385``, not ``14.615385055541992``).
+
+    Nearly every metric comes off the device as float32, and float64's
+    17-digit repr of it spends half of a gzipped metrics file on digits
+    that carry nothing; read back and cast to float32, every value is the
+    one written.  A float that is no float32 (a wall clock) keeps its repr.
+    """
+    return json.dumps(_shortest(row)) + "\n"
+
+
+def _shortest(value):
+    if isinstance(value, float):
+        if not abs(value) <= _FLOAT32_MAX:  # inf, nan, or beyond float32
+            return value
+        single = np.float32(value)
+        return float(str(single)) if float(single) == value else value
+    if isinstance(value, dict):
+        return {k: _shortest(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_shortest(v) for v in value]
+    return value
+
+
 def truncate_metrics(run_dir: Path, iteration: int) -> None:
     """Keeps the rows of iterations <= ``iteration`` (and drops a torn last line).
 
@@ -196,7 +224,7 @@ def truncate_metrics(run_dir: Path, iteration: int) -> None:
     if not ((run_dir / METRICS_FILE).exists() or (run_dir / METRICS_ARCHIVE).exists()):
         return
     rows = [r for r in resume_metrics(run_dir) if r.get("iteration", 0) <= iteration]
-    atomic_write_text(run_dir / METRICS_FILE, "".join(json.dumps(r) + "\n" for r in rows))
+    atomic_write_text(run_dir / METRICS_FILE, "".join(metrics_line(r) for r in rows))
     (run_dir / METRICS_ARCHIVE).unlink(missing_ok=True)
 
 
@@ -350,7 +378,7 @@ class MetricWriter:
             raise
 
     def write(self, step: int, metrics: dict[str, Any]) -> None:
-        self._jsonl.write(json.dumps(metrics) + "\n")
+        self._jsonl.write(metrics_line(metrics))
         self._jsonl.flush()
         if self._tb is not None:
             self._tb.write(step, metrics)

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from test_faults import HANG_S, TINY, _assert_policy_loads, _checkpoints, _iterations, _start
 
+from quadteam import rundir
 from quadteam.metrics import masked_mean
 from quadteam.ppo import runner
 from train import compare as compare_cli
@@ -467,7 +468,6 @@ def test_a_second_evaluation_in_one_process_reuses_the_compiled_rollout(finished
 def _committed(finished, tmp_path, monkeypatch, policy: bool = True) -> Path:
     """``finished`` as a run committed under a repository's results/ (its
     MANIFEST.json beside), that repository's runs/ the scratch space."""
-    from quadteam import rundir
 
     results = tmp_path / "repo" / "results"
     run = results / "team-S0"
@@ -525,3 +525,21 @@ def test_refused_evaluations_and_sweeps_leave_no_folder(finished, tmp_path, monk
     with pytest.raises(SystemExit, match="committed run keeps its summaries only"):
         evaluate_cli.main([str(run), "--episodes", "1"])
     assert "evaluating" not in capsys.readouterr().out  # said before any building
+
+
+def test_metrics_lines_keep_every_float32_and_every_wall_clock():
+    """A metrics line writes float32 values in their shortest decimal and
+    loses none of them; a float that is no float32 keeps all its digits."""
+    rng = np.random.default_rng(0)
+    drawn = rng.standard_normal(200) * 10.0 ** rng.integers(-8, 8, 200)
+    single = [float(v) for v in drawn.astype(np.float32)]
+    row = {"iteration": 7, "loss/total": single[0], "hist": single,
+           "perf/wall_s": 6617.470123456789, "nan": float("nan"), "flag": True,
+           "huge": 1e300, "inf": float("inf")}  # fmt: skip
+    line = rundir.metrics_line(row)
+    back = json.loads(line)
+    assert back["iteration"] == 7 and back["flag"] is True and np.isnan(back["nan"])
+    np.testing.assert_array_equal(np.float32(back["hist"]), np.float32(single))
+    assert back["perf/wall_s"] == 6617.470123456789
+    assert back["huge"] == 1e300 and back["inf"] == float("inf")
+    assert len(line) < 0.7 * len(json.dumps(row))  # what the shortest decimals save

@@ -46,6 +46,11 @@ BACKS = {
         "history); ext-2300/: 760 more iterations at zScale 0.5 (lab log 27); policy and "
         "metrics dropped"
     ),
+    "recipe-terrain-S0": (
+        "row 5b: make train CONFIG=terrain (1600 iterations, stopped at 1432 by its 55 min), "
+        "retrained with the team spawned clear of the hills (lab log 47; summaries and "
+        "curves; policy and metrics not kept, for room)"
+    ),
     "terrain-scan-S0": (
         "row 5b: the terrain recipe with a height scan (summaries and curves; "
         "policy and metrics not kept)"

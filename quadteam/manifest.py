@@ -25,6 +25,10 @@ BACKS = {
     "recipe-S0": "row 0: make train, seed 0 (the recipe from scratch)",
     "recipe-S1": "row 0: make train, seed 1",
     "recipe-S2": "row 0: make train, seed 2",
+    "recipe-S0-rerun": (
+        "row 0: make train again, seed 0, timed end to end on 2 cores (config and "
+        "summaries; lab log 48)"
+    ),
     "speed-finetuned": "row 2: parameterized velocity (Fig. 7)",
     "recipe-curve-S0": "row 3: make train CONFIG=curve, one run from recipe-S0's policy (Fig. 5)",
     "fig8-polished": "row 4: decentralized against centralized (Fig. 8)",
@@ -66,7 +70,12 @@ BACKS = {
     ),
     "joystick-gpu-H100": (
         "row 6: make train CONFIG=gpu-joystick on one H100 (command frame, r_aa 0.05), "
-        "then 883 iterations more; stage1/: the first run's config and turns"
+        "then 883 iterations more; stage1/: the first run's config and turns (summaries "
+        "and curves; its policy, joystick-gpu-H200's start, left the tree)"
+    ),
+    "joystick-gpu-H200": (
+        "row 6: from joystick-gpu-H100's policy on one H200, r_aa 0.15 and r_yr's delta 2 "
+        "(1300 iterations, 133 M env steps; lab log 48)"
     ),
     "gpu-warp-H100": (
         "row 0b: make train CONFIG=gpu on one H100, MJX's Warp implementation "

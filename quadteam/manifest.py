@@ -71,7 +71,7 @@ BACKS = {
     "joystick-gpu-H100": (
         "row 6: make train CONFIG=gpu-joystick on one H100 (command frame, r_aa 0.05), "
         "then 883 iterations more; stage1/: the first run's config and turns (summaries "
-        "and curves; its policy, joystick-gpu-H200's start, left the tree)"
+        "and curves; its policy, joystick-gpu-H200's start, and its metrics left the tree)"
     ),
     "joystick-gpu-H200": (
         "row 6: from joystick-gpu-H100's policy on one H200, r_aa 0.15 and r_yr's delta 2 "

@@ -341,7 +341,11 @@ def main(argv: list[str] | None = None) -> dict:
     how = f", by auto: {physics.auto_reason(env.backend, env.config.flat)}" if auto else ""
     _say(f"run directory: {run_dir} (physics: {env.backend}{how})", flush=True)
     if time_limit is not None:
-        _say(f"time limit: {time_limit:.0f} s of training (compilation excluded)", flush=True)
+        _say(
+            f"time limit: {time_limit:.0f} s of training (from the end of the first "
+            "iteration: compiling and Warp's kernel builds excluded)",
+            flush=True,
+        )
     return _run(env, train_cfg, run_dir, False, args, time_limit, init, final_eval)
 
 

@@ -605,7 +605,9 @@ def train(
     With ``resume`` the run continues from the latest complete checkpoint in
     ``run_dir`` (whose config the caller loaded with :func:`load_config`).
     ``time_limit_s`` stops earlier, after the first iteration that ends past
-    that many seconds of training (compilation excluded), with a checkpoint
+    that many seconds of training (counted from the end of the first
+    iteration, so neither XLA's compile nor the kernels MJX's Warp
+    implementation builds in that iteration count), with a checkpoint
     and the policy written as at a normal end.  SIGINT and SIGTERM do the same
     at the end of the current iteration and then raise
     :class:`TrainingInterrupted`.  The directory is claimed (:func:`claim`)
@@ -949,7 +951,10 @@ def _loop(env, cfg, run_dir, mgr, state, compiled, compile_s, t0, resume, progre
     )  # fmt: skip
     last: dict[str, Any] = {}
     window = _Window(env)
-    train_start = time.perf_counter()
+    # The time limit's clock starts when the first iteration has run: MJX's Warp
+    # implementation builds its kernels there, outside XLA's compile (65 s of a
+    # 420 s limit on a fresh GPU machine, lab log 48), and that is not training.
+    train_start = None
     try:
         purge = start + 1 if resume else None
         writer = _on_primary(run_dir, _write, run_dir, mgr, METRICS_FILE, MetricWriter,
@@ -958,8 +963,11 @@ def _loop(env, cfg, run_dir, mgr, state, compiled, compile_s, t0, resume, progre
             state, metrics = compiled(state)
             window.steps += cfg.env_steps_per_iteration
             done_it = it + 1
+            if train_start is None:
+                jax.block_until_ready(state)
+                train_start = time.perf_counter()
             out_of_time = (
-                time_limit_s is not None and time.perf_counter() - train_start > time_limit_s
+                time_limit_s is not None and time.perf_counter() - train_start >= time_limit_s
             )
             # Read once: a signal landing later in this iteration is seen by the next one,
             # so a stop always comes with its checkpoint.

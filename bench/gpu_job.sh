@@ -7,7 +7,10 @@
 #                                shortened to TRAIN_ITERS iterations (default
 #                                200, about 300 s on one H200) to fit one job,
 #                                at most TRAIN_S seconds of training (default
-#                                400), checkpointed at the end,
+#                                400; counted from the end of the first
+#                                iteration, in which Warp builds its kernels:
+#                                about a minute more on a fresh machine),
+#                                checkpointed at the end,
 #                                then its end-of-run evaluation on MuJoCo C
 #                                over FINAL_EVAL starts (default 64; 0 to
 #                                evaluate the returned policy elsewhere);

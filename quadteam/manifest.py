@@ -73,6 +73,10 @@ BACKS = {
         "then 883 iterations more; stage1/: the first run's config and turns (summaries "
         "and curves; its policy, joystick-gpu-H200's start, and its metrics left the tree)"
     ),
+    "joystick-cf-S0": (
+        "row 6: make train CONFIG=joystick with the third stage's command frame and rewards "
+        "on the CPU, 1116 iterations (config and summaries; lab log 48)"
+    ),
     "joystick-gpu-H200": (
         "row 6: from joystick-gpu-H100's policy on one H200, r_aa 0.15 and r_yr's delta 2 "
         "(1300 iterations, 133 M env steps; lab log 48)"

@@ -457,3 +457,21 @@ def test_the_resume_rule_holds_for_the_library_as_for_the_command_line(tmp_path)
     with pytest.raises(runner.NothingToResume, match="no complete checkpoint"):
         runner.check_resume(run, dataclasses.replace(cfg, learning_rate=1e-5))
     assert not (run / "checkpoints").exists()  # the refusal wrote nothing
+
+
+def test_time_limit_clock_starts_after_the_first_iteration(monkeypatch):
+    """The first iteration's time (where MJX's Warp implementation builds its
+    kernels) is not training: the limit counts from its end.  A fake clock, so
+    the machine's speed does not matter."""
+    now = [0.0]
+    monkeypatch.setattr(runner.time, "perf_counter", lambda: now[0])
+    state = {"x": jax.numpy.zeros(2)}
+    clock = runner._TrainingClock(10.0)
+    now[0] = 300.0  # a first iteration that took 300 s
+    assert not clock.out_of_time(state)
+    now[0] = 309.0
+    assert not clock.out_of_time(state)
+    now[0] = 310.0
+    assert clock.out_of_time(state)
+    assert runner._TrainingClock(0.0).out_of_time(state)  # 0: one iteration, then stop
+    assert not runner._TrainingClock(None).out_of_time(state)

@@ -940,6 +940,22 @@ def _log(run_dir, mgr, writer, cfg, done_it: int, metrics, perf: dict) -> dict[s
     return host
 
 
+class _TrainingClock:
+    """The time limit's clock.  It starts when the first iteration has run:
+    MJX's Warp implementation builds its kernels there, outside XLA's compile
+    (65 s of a 420 s limit on a fresh GPU machine, lab log 48), and that is
+    not training.  A limit of 0 stops after that first iteration."""
+
+    def __init__(self, limit_s: float | None):
+        self.limit_s, self.start = limit_s, None
+
+    def out_of_time(self, state) -> bool:
+        if self.start is None:
+            jax.block_until_ready(state)
+            self.start = time.perf_counter()
+        return self.limit_s is not None and time.perf_counter() - self.start >= self.limit_s
+
+
 def _loop(env, cfg, run_dir, mgr, state, compiled, compile_s, t0, resume, progress,
           time_limit_s, stop) -> dict[str, Any]:  # fmt: skip
     primary = distributed.is_primary()
@@ -951,10 +967,7 @@ def _loop(env, cfg, run_dir, mgr, state, compiled, compile_s, t0, resume, progre
     )  # fmt: skip
     last: dict[str, Any] = {}
     window = _Window(env)
-    # The time limit's clock starts when the first iteration has run: MJX's Warp
-    # implementation builds its kernels there, outside XLA's compile (65 s of a
-    # 420 s limit on a fresh GPU machine, lab log 48), and that is not training.
-    train_start = None
+    clock = _TrainingClock(time_limit_s)
     try:
         purge = start + 1 if resume else None
         writer = _on_primary(run_dir, _write, run_dir, mgr, METRICS_FILE, MetricWriter,
@@ -963,12 +976,7 @@ def _loop(env, cfg, run_dir, mgr, state, compiled, compile_s, t0, resume, progre
             state, metrics = compiled(state)
             window.steps += cfg.env_steps_per_iteration
             done_it = it + 1
-            if train_start is None:
-                jax.block_until_ready(state)
-                train_start = time.perf_counter()
-            out_of_time = (
-                time_limit_s is not None and time.perf_counter() - train_start >= time_limit_s
-            )
+            out_of_time = clock.out_of_time(state)
             # Read once: a signal landing later in this iteration is seen by the next one,
             # so a stop always comes with its checkpoint.
             stopping, out_of_time = _agree_on_stopping(stop, stop.signum is not None, out_of_time)

@@ -66,12 +66,13 @@ BACKS = {
     ),
     "joystick-S0": (
         "row 6: make train CONFIG=joystick on the CPU, one policy for a joystick "
-        "(summaries and curves; policy dropped)"
+        "(summaries and curves; policy and metrics dropped)"
     ),
     "joystick-gpu-H100": (
         "row 6: make train CONFIG=gpu-joystick on one H100 (command frame, r_aa 0.05), "
-        "then 883 iterations more; stage1/: the first run's config and turns (summaries "
-        "and curves; its policy, joystick-gpu-H200's start, and its metrics left the tree)"
+        "then 883 iterations more; stage1/: the first run's config and turns (summaries, "
+        "sweep tables and curves; its policy, joystick-gpu-H200's start, its metrics and "
+        "its sweep figures left the tree)"
     ),
     "joystick-cf-S0": (
         "row 6: make train CONFIG=joystick with the third stage's command frame and rewards "
